@@ -1,0 +1,160 @@
+"""The Qwen3-VL backbone: camera images + prompt -> latent sequence z (last hidden states).
+
+Loading rules:
+- training from scratch loads `vlm_name_or_path` (weights, tokenizer, image statistics) and
+  records the Hugging Face config in `VLActConfig.vlm_config`;
+- a restored policy (`config.pretrained_path` set) builds the network from that stored config
+  without initialising or downloading weights: the policy checkpoint carries them.
+
+The forward never computes `lm_head` logits: it runs the inner `Qwen3VLModel` only.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import OrderedDict
+from pathlib import Path
+
+import torch
+from torch import Tensor, nn
+from transformers import AutoImageProcessor, AutoTokenizer, Qwen3VLConfig, Qwen3VLForConditionalGeneration
+from transformers.initialization import no_init_weights
+
+from .configuration_vlact import VLActConfig
+from .pixels import images_to_patches, tokens_per_image
+
+ACTION_QUERY_TOKEN = "<|action_query|>"  # nosec B105 - a vocabulary entry, not a secret
+PROMPT_CACHE_SIZE = 1024
+
+logger = logging.getLogger(__name__)
+
+
+def _check_vlm_source(name_or_path: str) -> None:
+    """Fail early, naming the field, when a local backbone folder is missing or incomplete."""
+    path = Path(name_or_path).expanduser()
+    looks_local = path.is_absolute() or name_or_path.startswith((".", "~")) or path.exists()
+    if looks_local and not path.is_dir():
+        raise FileNotFoundError(
+            f"--policy.vlm_name_or_path: expected a Qwen3-VL folder or a hub id, "
+            f"found {name_or_path!r}, which is not an existing folder"
+        )
+    if looks_local and not (path / "config.json").is_file():
+        raise FileNotFoundError(
+            f"--policy.vlm_name_or_path: expected a Qwen3-VL folder with config.json, "
+            f"found {name_or_path!r} without one"
+        )
+
+
+def load_tokenizer(config: VLActConfig):
+    """The backbone's tokenizer plus VLAct's action-query token."""
+    _check_vlm_source(config.vlm_name_or_path)
+    tokenizer = AutoTokenizer.from_pretrained(config.vlm_name_or_path, revision=config.vlm_revision)
+    tokenizer.add_tokens([ACTION_QUERY_TOKEN], special_tokens=True)
+    return tokenizer
+
+
+def _load_vlm(config: VLActConfig) -> Qwen3VLForConditionalGeneration:
+    attn = {"attn_implementation": config.attn_implementation} if config.attn_implementation else {}
+    if config.pretrained_path is not None and config.vlm_config is not None:
+        hf_config = Qwen3VLConfig(**config.vlm_config)
+        with no_init_weights():  # the policy checkpoint fills every weight
+            model = Qwen3VLForConditionalGeneration._from_config(hf_config, dtype=torch.float32, **attn)
+        model.tie_weights()  # skipped with the weight init; Qwen3-VL ties embeddings and lm_head
+        return model
+    if config.pretrained_path is not None:
+        raise ValueError(
+            f"checkpoint {config.pretrained_path}: expected `vlm_config` in its config.json, found none; "
+            "it was not written by VLAct"
+        )
+    _check_vlm_source(config.vlm_name_or_path)
+    model = Qwen3VLForConditionalGeneration.from_pretrained(
+        config.vlm_name_or_path, revision=config.vlm_revision, dtype=torch.float32, **attn
+    )
+    if config.vlm_image_mean is None or config.vlm_image_std is None:
+        processor = AutoImageProcessor.from_pretrained(config.vlm_name_or_path, revision=config.vlm_revision)
+        config.vlm_image_mean = [float(v) for v in processor.image_mean]
+        config.vlm_image_std = [float(v) for v in processor.image_std]
+    return model
+
+
+class QwenVLBackbone(nn.Module):
+    """Wraps Qwen3-VL; `forward(images, prompts, n_queries)` -> (z, mask).
+
+    images: list over cameras of (B, 3, H, W) float tensors in [0, 1] at `config.image_size`.
+    prompts: B strings (embodiment + instruction, from the prompt processor step).
+    n_queries: action-query tokens appended after the prompt (0 for heads that read all of z).
+    Returns z (B, L, D) and its attention mask (B, L), left-padded: the queries are z[:, -n_queries:].
+    """
+
+    def __init__(self, config: VLActConfig):
+        super().__init__()
+        self.vlm = _load_vlm(config)
+        self.tokenizer = load_tokenizer(config)
+        self.action_query_id = self.tokenizer.convert_tokens_to_ids(ACTION_QUERY_TOKEN)
+        if self.action_query_id >= self.vlm.get_input_embeddings().num_embeddings:
+            self.vlm.resize_token_embeddings(len(self.tokenizer))
+        config.vlm_config = self.vlm.config.to_dict()
+        if config.gradient_checkpointing:
+            self.vlm.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
+        vision = self.vlm.config.vision_config
+        self.patch_size = vision.patch_size
+        self.temporal_patch_size = vision.temporal_patch_size
+        self.merge_size = vision.spatial_merge_size
+        self.image_size = tuple(config.image_size)
+        self.n_image_tokens = tokens_per_image(self.image_size, self.patch_size, self.merge_size)
+        self.register_buffer("pixel_mean", torch.tensor(config.vlm_image_mean).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("pixel_std", torch.tensor(config.vlm_image_std).view(1, 3, 1, 1), persistent=False)
+        self._prompt_ids: OrderedDict[tuple[str, int, int], list[int]] = OrderedDict()
+
+    @property
+    def hidden_size(self) -> int:
+        return self.vlm.config.text_config.hidden_size
+
+    def _token_ids(self, prompt: str, n_cameras: int, n_queries: int) -> list[int]:
+        """Qwen chat format: user turn with the images then the prompt, assistant turn opened."""
+        key = (prompt, n_cameras, n_queries)
+        if key in self._prompt_ids:
+            self._prompt_ids.move_to_end(key)
+            return self._prompt_ids[key]
+        image_block = "<|vision_start|>" + "<|image_pad|>" * self.n_image_tokens + "<|vision_end|>"
+        text = (
+            f"<|im_start|>user\n{image_block * n_cameras}{prompt}<|im_end|>\n<|im_start|>assistant\n"
+            + ACTION_QUERY_TOKEN * n_queries
+        )
+        ids = self.tokenizer(text, add_special_tokens=False)["input_ids"]
+        self._prompt_ids[key] = ids
+        if len(self._prompt_ids) > PROMPT_CACHE_SIZE:
+            self._prompt_ids.popitem(last=False)
+        return ids
+
+    def tokenize(self, prompts: list[str], n_cameras: int, n_queries: int, device) -> tuple[Tensor, Tensor]:
+        """Left-padded input ids and attention mask, (B, L) each."""
+        rows = [self._token_ids(p, n_cameras, n_queries) for p in prompts]
+        length = max(len(r) for r in rows)
+        pad_id = self.tokenizer.pad_token_id if self.tokenizer.pad_token_id is not None else 0
+        input_ids = torch.full((len(rows), length), pad_id, dtype=torch.long)
+        mask = torch.zeros((len(rows), length), dtype=torch.long)
+        for i, row in enumerate(rows):
+            input_ids[i, length - len(row) :] = torch.tensor(row)
+            mask[i, length - len(row) :] = 1
+        return input_ids.to(device), mask.to(device)
+
+    def forward(self, images: list[Tensor], prompts: list[str], n_queries: int) -> tuple[Tensor, Tensor]:
+        device = images[0].device
+        input_ids, mask = self.tokenize(prompts, len(images), n_queries, device)
+        # (B, cams, 3, H, W) -> one image per (sample, camera), in prompt order.
+        stacked = torch.stack(images, dim=1).flatten(0, 1)
+        stacked = (stacked - self.pixel_mean) / self.pixel_std
+        pixel_values, grid_thw = images_to_patches(
+            stacked, self.patch_size, self.temporal_patch_size, self.merge_size
+        )
+        mm_token_type_ids = (input_ids == self.vlm.config.image_token_id).to(torch.int32)
+        out = self.vlm.model(
+            input_ids=input_ids,
+            attention_mask=mask,
+            pixel_values=pixel_values.to(self.vlm.dtype),
+            image_grid_thw=grid_thw,
+            mm_token_type_ids=mm_token_type_ids,
+            use_cache=False,
+        )
+        return out.last_hidden_state, mask

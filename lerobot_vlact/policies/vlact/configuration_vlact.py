@@ -1,0 +1,161 @@
+"""`VLActConfig`: the `--policy.*` fields of `lerobot-train --policy.type=vlact`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.configs.types import FeatureType, NormalizationMode
+from lerobot.optim.optimizers import AdamWConfig
+from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
+from lerobot.utils.constants import ACTION
+
+DEFAULT_VLM = "Qwen/Qwen3-VL-4B-Instruct"
+DTYPES = ("float32", "bfloat16", "float16")
+ATTN_IMPLEMENTATIONS = (None, "eager", "sdpa", "flash_attention_2")
+
+
+@PreTrainedConfig.register_subclass("vlact")
+@dataclass
+class VLActConfig(PreTrainedConfig):
+    """Configuration of the VLAct policy: a Qwen3-VL backbone read by continuous action heads.
+
+    Args:
+        vlm_name_or_path: Qwen3-VL checkpoint, a hub id or a local folder. Its weights are loaded
+            only when training starts from scratch; a restored checkpoint carries its own weights.
+        vlm_revision: hub revision of `vlm_name_or_path` (tokenizer and weights come from it).
+        vlm_config: the backbone's Hugging Face config, filled in when the backbone is first
+            loaded. A restored policy builds the backbone from it, so it never downloads the
+            base weights again. Leave it unset.
+        vlm_image_mean, vlm_image_std: the backbone's pixel normalisation, read from its image
+            processor at first load (Qwen3-VL: 0.5, 0.5).
+        dtype: compute dtype of the backbone (drives accelerate's autocast in lerobot-train and
+            the autocast of `predict_action_chunk`). Parameters stay float32.
+        attn_implementation: attention kernel of the backbone (None = transformers' default).
+        gradient_checkpointing: recompute backbone activations in backward to save memory.
+        image_size: every camera image is resized to (height, width) before the backbone
+            (the paper: 224 x 224).
+        embodiment: robot name written into the prompt; None takes the dataset's `robot_type`.
+        chunk_size: number of future actions predicted per chunk (the paper pre-trains with 50).
+        n_action_steps: actions executed from each chunk before predicting the next one.
+        oft_hidden_dim: width of the OFT MLP (the paper: 5120 for the 2560-wide 4B backbone).
+        oft_num_blocks: residual blocks in the OFT MLP (the paper: 2).
+        optimizer_*, scheduler_*: AdamW and cosine-with-warmup presets (the paper's recipe).
+    """
+
+    # Backbone.
+    vlm_name_or_path: str = DEFAULT_VLM
+    vlm_revision: str | None = None
+    vlm_config: dict | None = None
+    vlm_image_mean: list[float] | None = None
+    vlm_image_std: list[float] | None = None
+    dtype: str = "bfloat16"
+    attn_implementation: str | None = None
+    gradient_checkpointing: bool = False
+
+    # Inputs.
+    image_size: tuple[int, int] = (224, 224)
+    embodiment: str | None = None
+
+    # Action chunking.
+    n_obs_steps: int = 1
+    chunk_size: int = 50
+    n_action_steps: int = 50
+
+    # OFT head.
+    oft_hidden_dim: int = 5120
+    oft_num_blocks: int = 2
+
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "VISUAL": NormalizationMode.IDENTITY,
+            "STATE": NormalizationMode.MEAN_STD,
+            "ACTION": NormalizationMode.MEAN_STD,
+        }
+    )
+
+    # Optimizer and schedule.
+    optimizer_lr: float = 1e-4
+    optimizer_betas: tuple[float, float] = (0.9, 0.95)
+    optimizer_eps: float = 1e-8
+    optimizer_weight_decay: float = 0.0
+    optimizer_grad_clip_norm: float = 1.0
+    scheduler_warmup_steps: int = 5_000
+    scheduler_decay_steps: int = 100_000
+    scheduler_decay_lr: float = 5e-7
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.dtype not in DTYPES:
+            raise ValueError(f"--policy.dtype: expected one of {DTYPES}, found {self.dtype!r}")
+        if self.attn_implementation not in ATTN_IMPLEMENTATIONS:
+            raise ValueError(
+                f"--policy.attn_implementation: expected one of {ATTN_IMPLEMENTATIONS}, "
+                f"found {self.attn_implementation!r}"
+            )
+        if self.n_obs_steps != 1:
+            raise ValueError(f"--policy.n_obs_steps: VLAct reads one observation, expected 1, found {self.n_obs_steps}")
+        if self.chunk_size < 1:
+            raise ValueError(f"--policy.chunk_size: expected >= 1, found {self.chunk_size}")
+        if not 1 <= self.n_action_steps <= self.chunk_size:
+            raise ValueError(
+                f"--policy.n_action_steps: expected between 1 and chunk_size={self.chunk_size}, "
+                f"found {self.n_action_steps}"
+            )
+        self.image_size = tuple(self.image_size)
+        if len(self.image_size) != 2 or min(self.image_size) < 32 or any(s % 32 for s in self.image_size):
+            raise ValueError(
+                "--policy.image_size: expected (height, width), each a multiple of 32 "
+                f"(patch 16 x merge 2), found {self.image_size}"
+            )
+
+    def validate_features(self) -> None:
+        """Check that the dataset/env gives what VLAct reads: cameras and one action vector."""
+        if not self.image_features:
+            raise ValueError(
+                "VLAct needs at least one camera: no input feature of type VISUAL "
+                f"(input features: {sorted(self.input_features)})"
+            )
+        if ACTION not in self.output_features:
+            raise ValueError(f"VLAct needs an output feature '{ACTION}', found {sorted(self.output_features)}")
+        for key, feature in self.image_features.items():
+            if len(feature.shape) != 3 or feature.shape[0] != 3:
+                raise ValueError(f"{key}: expected an RGB image feature of shape (3, H, W), found {feature.shape}")
+
+    @property
+    def camera_keys(self) -> list[str]:
+        """Camera keys in the order their images enter the prompt."""
+        return [k for k, ft in self.input_features.items() if ft.type is FeatureType.VISUAL]
+
+    @property
+    def action_dim(self) -> int:
+        return self.output_features[ACTION].shape[0]
+
+    def get_optimizer_preset(self) -> AdamWConfig:
+        return AdamWConfig(
+            lr=self.optimizer_lr,
+            betas=self.optimizer_betas,
+            eps=self.optimizer_eps,
+            weight_decay=self.optimizer_weight_decay,
+            grad_clip_norm=self.optimizer_grad_clip_norm,
+        )
+
+    def get_scheduler_preset(self) -> CosineDecayWithWarmupSchedulerConfig:
+        return CosineDecayWithWarmupSchedulerConfig(
+            peak_lr=self.optimizer_lr,
+            decay_lr=self.scheduler_decay_lr,
+            num_warmup_steps=self.scheduler_warmup_steps,
+            num_decay_steps=self.scheduler_decay_steps,
+        )
+
+    @property
+    def observation_delta_indices(self) -> None:
+        return None
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        return list(range(self.chunk_size))
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None

@@ -1,0 +1,44 @@
+"""What every action head provides; the policy only talks to heads through this contract."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+from torch import Tensor, nn
+
+
+class ActionHead(nn.Module, ABC):
+    """Reads the backbone latent z and predicts an action chunk (B, chunk_size, action_dim).
+
+    z: (B, L, D) last hidden states, left-padded; z_mask: (B, L), 1 on real tokens.
+    `n_queries` action-query tokens are appended to the prompt for this head (0 if none):
+    they are the last `n_queries` positions of z.
+    """
+
+    n_queries: int = 0
+
+    @abstractmethod
+    def loss(self, z: Tensor, z_mask: Tensor, actions: Tensor, valid: Tensor) -> Tensor:
+        """Scalar training loss; valid (B, chunk_size, action_dim) is 1 where a target counts."""
+
+    @abstractmethod
+    def sample(self, z: Tensor, z_mask: Tensor) -> Tensor:
+        """Predicted chunk (B, chunk_size, action_dim) for inference."""
+
+
+def masked_mean(values: Tensor, valid: Tensor) -> Tensor:
+    """Mean of `values` over the entries where `valid` is 1 (0 when none is)."""
+    valid = valid.to(values.dtype)
+    return (values * valid).sum() / valid.sum().clamp_min(1.0)
+
+
+def init_linear(module: nn.Module) -> None:
+    """Truncated-normal weights and zero biases for every Linear in `module`."""
+    for layer in module.modules():
+        if isinstance(layer, nn.Linear):
+            nn.init.trunc_normal_(layer.weight, std=0.02)
+            if layer.bias is not None:
+                nn.init.zeros_(layer.bias)
+
+
+

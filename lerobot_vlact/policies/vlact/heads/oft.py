@@ -1,0 +1,47 @@
+"""OFT head: K action-query tokens in the prompt; an MLP maps each query's hidden state to an action.
+
+Paper (appendix "Details of Action Heads"): a_hat_{t+k} = g(h_k), trained with L1, one pass.
+"""
+
+from __future__ import annotations
+
+from torch import Tensor, nn
+
+from .base import ActionHead, init_linear, masked_mean
+
+
+class ResidualBlock(nn.Module):
+    """x + Linear(GELU(Linear(LayerNorm(x))))."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.net = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, dim), nn.GELU(), nn.Linear(dim, dim))
+
+    def forward(self, x: Tensor) -> Tensor:
+        return x + self.net(x)
+
+
+class OFTHead(ActionHead):
+    """(B, K, D) query states -> (B, K, action_dim) actions, K = chunk_size."""
+
+    def __init__(self, input_dim: int, hidden_dim: int, num_blocks: int, chunk_size: int, action_dim: int):
+        super().__init__()
+        self.n_queries = chunk_size
+        self.mlp = nn.Sequential(
+            nn.LayerNorm(input_dim),
+            nn.Linear(input_dim, hidden_dim),
+            nn.GELU(),
+            *[ResidualBlock(hidden_dim) for _ in range(num_blocks)],
+            nn.LayerNorm(hidden_dim),
+            nn.Linear(hidden_dim, action_dim),
+        )
+        init_linear(self)
+
+    def forward(self, z: Tensor) -> Tensor:
+        return self.mlp(z[:, -self.n_queries :].float())
+
+    def loss(self, z: Tensor, z_mask: Tensor, actions: Tensor, valid: Tensor) -> Tensor:
+        return masked_mean((self(z) - actions).abs(), valid)
+
+    def sample(self, z: Tensor, z_mask: Tensor) -> Tensor:
+        return self(z)

@@ -1,0 +1,35 @@
+"""Qwen3-VL's patch layout computed with torch ops on the images' device.
+
+Equivalent to the Qwen2-VL image processor's output for an image already at the target size
+(one frame repeated over the temporal patch), without its per-image CPU/numpy work.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+
+def tokens_per_image(image_size: tuple[int, int], patch_size: int, merge_size: int) -> int:
+    """LLM tokens one image becomes after the vision tower's spatial merge."""
+    height, width = image_size
+    return (height // patch_size) * (width // patch_size) // (merge_size * merge_size)
+
+
+def images_to_patches(
+    images: Tensor, patch_size: int, temporal_patch_size: int, merge_size: int
+) -> tuple[Tensor, Tensor]:
+    """(N, C, H, W) normalised images -> pixel_values (N * h * w, C * T * P * P) and grid_thw (N, 3).
+
+    Patches are ordered row-major over merge windows, then within each window, as the vision
+    tower expects; h = H / P and w = W / P.
+    """
+    n, c, height, width = images.shape
+    gh, gw = height // patch_size, width // patch_size
+    m, p, t = merge_size, patch_size, temporal_patch_size
+    frames = images.unsqueeze(1).expand(n, t, c, height, width)
+    patches = frames.reshape(n, t, c, gh // m, m, p, gw // m, m, p)
+    patches = patches.permute(0, 3, 6, 4, 7, 2, 1, 5, 8)
+    pixel_values = patches.reshape(n * gh * gw, c * t * p * p)
+    grid_thw = torch.tensor([[1, gh, gw]], device=images.device).expand(n, 3)
+    return pixel_values, grid_thw

@@ -1,0 +1,73 @@
+"""`make_vlact_pre_post_processors`: LeRobot's stock steps around VLAct's own.
+
+pre:  rename -> batch dim -> check inputs -> prompt -> normalize -> device -> resize images
+post: unnormalize -> cpu
+The stock steps keep their registered names, so LeRobot's overrides (rename map, device,
+stats) reach them when a checkpoint is loaded.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from lerobot.configs.types import NormalizationMode
+from lerobot.processor import make_default_policy_processor_steps, make_policy_processor_pipelines
+
+from lerobot_vlact.processors.inputs import VLActCheckInputsStep, VLActResizeImagesStep
+from lerobot_vlact.processors.prompt import VLActPromptStep
+
+from .configuration_vlact import VLActConfig
+
+REQUIRED_STATS = {
+    NormalizationMode.MEAN_STD: ("mean", "std"),
+    NormalizationMode.MIN_MAX: ("min", "max"),
+    NormalizationMode.QUANTILES: ("q01", "q99"),
+    NormalizationMode.QUANTILE10: ("q10", "q90"),
+}
+
+
+def resolve_embodiment(config: VLActConfig, dataset_meta: Any | None) -> str:
+    """The robot name for the prompt: the config's, else the dataset's `robot_type`."""
+    if config.embodiment is None and dataset_meta is not None and getattr(dataset_meta, "robot_type", None):
+        config.embodiment = str(dataset_meta.robot_type)
+    if not config.embodiment:
+        raise ValueError(
+            "--policy.embodiment: expected a robot name for the prompt, found none "
+            "(the dataset has no robot_type either)"
+        )
+    return config.embodiment
+
+
+def check_stats(config: VLActConfig, dataset_stats: dict | None) -> None:
+    """Every normalised feature must have its statistics: never a silent pass-through."""
+    for key, feature in {**config.input_features, **config.output_features}.items():
+        mode = config.normalization_mapping.get(feature.type.value, NormalizationMode.IDENTITY)
+        needed = REQUIRED_STATS.get(mode, ())
+        found = (dataset_stats or {}).get(key, {})
+        missing = [name for name in needed if name not in found]
+        if missing:
+            raise ValueError(
+                f"normalisation stats for '{key}' ({mode.value}): expected {list(needed)}, "
+                f"found {sorted(found)}"
+            )
+
+
+def make_vlact_pre_post_processors(
+    config: VLActConfig,
+    dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
+    dataset_meta: Any | None = None,
+):
+    check_stats(config, dataset_stats)
+    steps = make_default_policy_processor_steps(config, dataset_stats)
+    pre = [
+        steps.rename_observations,
+        steps.add_batch_dim,
+        VLActCheckInputsStep(camera_keys=config.camera_keys, action_dim=config.action_dim),
+        VLActPromptStep(embodiment=resolve_embodiment(config, dataset_meta)),
+        steps.normalize,
+        steps.to_device,
+        VLActResizeImagesStep(camera_keys=config.camera_keys, image_size=tuple(config.image_size)),
+    ]
+    post = [steps.unnormalize, steps.to_cpu]
+    return make_policy_processor_pipelines(input_steps=pre, output_steps=post)

@@ -1,0 +1,87 @@
+"""Input steps: check what reaches the policy before any work is done, and resize camera images.
+
+`VLActCheckInputsStep` runs before the normalizer (so a wrong key or shape is reported in plain
+words, not as a broadcasting error); `VLActResizeImagesStep` runs after the device step, so the
+resize happens on the accelerator.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from lerobot.configs.types import PipelineFeatureType, PolicyFeature
+from lerobot.lerobot_types import TransitionKey
+from lerobot.processor import ObservationProcessorStep, ProcessorStep, ProcessorStepRegistry
+
+
+@dataclass
+@ProcessorStepRegistry.register(name="vlact_check_inputs_processor")
+class VLActCheckInputsStep(ProcessorStep):
+    """Every camera present as a float (B, 3, H, W) or (3, H, W) image; the action (if any) of `action_dim`."""
+
+    camera_keys: list[str] = field(default_factory=list)
+    action_dim: int = 0
+
+    def __call__(self, transition):
+        observation = transition.get(TransitionKey.OBSERVATION) or {}
+        for key in self.camera_keys:
+            if key not in observation:
+                cams = sorted(k for k in observation if k.startswith("observation.image"))
+                raise KeyError(
+                    f"camera '{key}': expected in the observation, found only {cams}; "
+                    "map your camera names with --rename_map"
+                )
+            image = observation[key]
+            if not isinstance(image, torch.Tensor) or not torch.is_floating_point(image):
+                kind = image.dtype if isinstance(image, torch.Tensor) else type(image).__name__
+                raise TypeError(f"camera '{key}': expected a float image tensor in [0, 1], found {kind}")
+            if image.ndim not in (3, 4) or image.shape[-3] != 3:
+                raise ValueError(
+                    f"camera '{key}': expected shape (B, 3, H, W) or (3, H, W) (channels first, RGB), "
+                    f"found {tuple(image.shape)}"
+                )
+        action = transition.get(TransitionKey.ACTION)
+        if isinstance(action, torch.Tensor) and action.shape[-1] != self.action_dim:
+            raise ValueError(
+                f"'action': expected {self.action_dim} dims per step (policy output feature), "
+                f"found {action.shape[-1]} (shape {tuple(action.shape)})"
+            )
+        return transition
+
+    def get_config(self) -> dict[str, Any]:
+        return {"camera_keys": list(self.camera_keys), "action_dim": self.action_dim}
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        return features
+
+
+@dataclass
+@ProcessorStepRegistry.register(name="vlact_resize_images_processor")
+class VLActResizeImagesStep(ObservationProcessorStep):
+    """Resize each camera image to `image_size` (height, width) with antialiased bilinear filtering."""
+
+    camera_keys: list[str] = field(default_factory=list)
+    image_size: tuple[int, int] = (224, 224)
+
+    def observation(self, observation):
+        size = tuple(self.image_size)
+        for key in self.camera_keys:
+            image = observation[key]
+            if tuple(image.shape[-2:]) != size:
+                batched = image if image.ndim == 4 else image.unsqueeze(0)
+                resized = F.interpolate(batched, size=size, mode="bilinear", antialias=True, align_corners=False)
+                observation[key] = resized if image.ndim == 4 else resized.squeeze(0)
+        return observation
+
+    def get_config(self) -> dict[str, Any]:
+        return {"camera_keys": list(self.camera_keys), "image_size": list(self.image_size)}
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        return features

@@ -1,0 +1,53 @@
+"""Configs, stats and batches shaped like LIBERO's (two cameras, 8-dim state, 7-dim action)."""
+
+from __future__ import annotations
+
+import torch
+from lerobot.configs.types import FeatureType, PolicyFeature
+
+from lerobot_vlact import VLActConfig
+
+CAMERAS = ("observation.images.image", "observation.images.image2")
+STATE_DIM, ACTION_DIM, CHUNK = 8, 7, 4
+
+
+def make_config(vlm: str, **overrides) -> VLActConfig:
+    fields = dict(
+        vlm_name_or_path=vlm,
+        dtype="float32",
+        device="cpu",
+        chunk_size=CHUNK,
+        n_action_steps=CHUNK,
+        oft_hidden_dim=64,
+        image_size=(64, 64),
+        embodiment="franka",
+        input_features={
+            **{cam: PolicyFeature(FeatureType.VISUAL, (3, 48, 48)) for cam in CAMERAS},
+            "observation.state": PolicyFeature(FeatureType.STATE, (STATE_DIM,)),
+        },
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (ACTION_DIM,))},
+    )
+    fields.update(overrides)
+    return VLActConfig(**fields)
+
+
+def make_stats() -> dict:
+    return {
+        "observation.state": {"mean": torch.zeros(STATE_DIM), "std": torch.ones(STATE_DIM)},
+        "action": {"mean": torch.full((ACTION_DIM,), 0.1), "std": torch.full((ACTION_DIM,), 2.0)},
+    }
+
+
+def make_batch(batch_size: int = 2, seed: int = 0, with_action: bool = True) -> dict:
+    """A raw (un-preprocessed) batch as lerobot-train's dataloader gives it."""
+    g = torch.Generator().manual_seed(seed)
+    batch = {cam: torch.rand(batch_size, 3, 48, 48, generator=g) for cam in CAMERAS}
+    batch["observation.state"] = torch.randn(batch_size, STATE_DIM, generator=g)
+    batch["task"] = ["pick up the black bowl", "open the top drawer of the cabinet"][:batch_size] * (
+        1 + batch_size // 2
+    )
+    batch["task"] = batch["task"][:batch_size]
+    if with_action:
+        batch["action"] = torch.randn(batch_size, CHUNK, ACTION_DIM, generator=g)
+        batch["action_is_pad"] = torch.zeros(batch_size, CHUNK, dtype=torch.bool)
+    return batch

@@ -1,0 +1,28 @@
+"""Our on-device patch layout must equal the Qwen2-VL image processor's, value for value."""
+
+import numpy as np
+import torch
+from transformers import AutoImageProcessor
+
+from lerobot_vlact.policies.vlact.pixels import images_to_patches, tokens_per_image
+
+
+def test_patches_match_the_reference_image_processor(tiny_vlm):
+    processor = AutoImageProcessor.from_pretrained(tiny_vlm)
+    images = torch.rand(2, 3, 64, 96, generator=torch.Generator().manual_seed(0))
+    reference = processor(
+        images=[(img.permute(1, 2, 0).numpy() * 255).round().astype(np.uint8) for img in images],
+        do_resize=False,
+        return_tensors="pt",
+    )
+    quantised = (images * 255).round() / 255
+    mean = torch.tensor(processor.image_mean).view(1, 3, 1, 1)
+    std = torch.tensor(processor.image_std).view(1, 3, 1, 1)
+    pixel_values, grid = images_to_patches((quantised - mean) / std, 16, 2, 2)
+    assert torch.equal(grid, reference["image_grid_thw"])
+    torch.testing.assert_close(pixel_values, reference["pixel_values"].float(), atol=1e-5, rtol=0)
+
+
+def test_tokens_per_image_at_the_papers_size():
+    assert tokens_per_image((224, 224), 16, 2) == 49
+    assert tokens_per_image((64, 96), 16, 2) == 6
