@@ -153,7 +153,7 @@ def record(out_root: Path, repo_id: str, suite: str, task_ids: list[int], episod
     env_cfg = LiberoEnvConfig(task=suite, task_ids=task_ids, fps=fps, episode_length=max_steps,
                               observation_height=height, observation_width=width, hard_reset=hard_reset)
     envs = make_env(env_cfg, n_envs=1, use_async_envs=False)[suite]
-    env_pre, env_post = make_env_pre_post_processors(env_cfg, policy_cfg=None)
+    env_pre, _ = make_env_pre_post_processors(env_cfg, policy_cfg=None)  # eval's env processors
 
     ds = LeRobotDataset.create(repo_id=repo_id, fps=fps, features=dataset_features(height, width),
                                root=out_root, robot_type="panda", use_videos=False,
@@ -183,7 +183,7 @@ def record(out_root: Path, repo_id: str, suite: str, task_ids: list[int], episod
                 action = ctrl.act(eef, body_pos(target), body_pos(place) if place else None)
                 raw, reward, term, trunc, info = vec.step(action[None])
                 done = bool(term[0] or trunc[0]) or step == max_steps - 1
-                success = bool(info.get("is_success", [False])[0]) if "is_success" in info else success
+                success = success or bool(np.asarray(info.get("is_success", [False]))[0])
                 frame = _to_frame(pobs)
                 frame.update({
                     "action": action.astype(np.float32),

@@ -147,24 +147,36 @@ def make_tokenizer() -> Qwen2Tokenizer:
     return tokenizer
 
 
-def make_config(tokenizer: Qwen2Tokenizer) -> Qwen3VLConfig:
-    """A tiny Qwen3-VL config whose special-token ids match ``tokenizer``."""
+# Named sizes: "tiny" for tests and the demo, "mid" for CPU benchmarks (a few % of the 4B model).
+SIZES = {
+    "tiny": dict(hidden=64, intermediate=128, layers=2, heads=4, kv_heads=2, vision_hidden=64, vision_depth=2),
+    "mid": dict(hidden=512, intermediate=1536, layers=8, heads=8, kv_heads=4, vision_hidden=256, vision_depth=4),
+    # Qwen3-VL-4B's published dimensions (head_dim 128 there; the vision tower keeps 16 heads).
+    "4b": dict(hidden=2560, intermediate=9728, layers=36, heads=32, kv_heads=8, vision_hidden=1024,
+               vision_depth=24, head_dim=128, vision_intermediate=4096, vision_heads=16,
+               deepstack=[5, 11, 17], vocab=151936),
+}
+
+
+def make_config(tokenizer: Qwen2Tokenizer, size: str = "tiny") -> Qwen3VLConfig:
+    """A small Qwen3-VL config (see `SIZES`) whose special-token ids match ``tokenizer``."""
+    dims = SIZES[size]
     ids = {tok: tokenizer.convert_tokens_to_ids(tok) for tok in SPECIAL_TOKENS}
-    vocab_size = -(-(len(tokenizer) + SPARE_IDS) // 64) * 64
+    vocab_size = dims.get("vocab", -(-(len(tokenizer) + SPARE_IDS) // 64) * 64)
     text = dict(
         vocab_size=vocab_size,
-        hidden_size=64,
-        intermediate_size=128,
-        num_hidden_layers=2,
-        num_attention_heads=4,
-        num_key_value_heads=2,
-        head_dim=16,
+        hidden_size=dims["hidden"],
+        intermediate_size=dims["intermediate"],
+        num_hidden_layers=dims["layers"],
+        num_attention_heads=dims["heads"],
+        num_key_value_heads=dims["kv_heads"],
+        head_dim=dims.get("head_dim", 16),
         max_position_embeddings=4096,
         # Interleaved M-RoPE: the (t, h, w) sections sum to head_dim / 2.
         rope_parameters={
             "rope_type": "default",
             "rope_theta": 5_000_000.0,
-            "mrope_section": [4, 2, 2],
+            "mrope_section": [24, 20, 20] if dims.get("head_dim") == 128 else [4, 2, 2],
             "mrope_interleaved": True,
         },
         bos_token_id=ids["<|endoftext|>"],
@@ -173,16 +185,16 @@ def make_config(tokenizer: Qwen2Tokenizer) -> Qwen3VLConfig:
         tie_word_embeddings=True,
     )
     vision = dict(
-        depth=2,
-        hidden_size=64,
-        intermediate_size=128,
-        num_heads=4,
+        depth=dims["vision_depth"],
+        hidden_size=dims["vision_hidden"],
+        intermediate_size=dims.get("vision_intermediate", 2 * dims["vision_hidden"]),
+        num_heads=dims.get("vision_heads", 4),
         patch_size=16,
         temporal_patch_size=2,
         spatial_merge_size=2,
-        out_hidden_size=64,
-        num_position_embeddings=256,  # learned 16x16 grid, bilinearly interpolated to any image size
-        deepstack_visual_indexes=[0],
+        out_hidden_size=dims["hidden"],
+        num_position_embeddings=2304 if size == "4b" else 256,  # learned square grid, interpolated
+        deepstack_visual_indexes=dims.get("deepstack", [0]),
     )
     return Qwen3VLConfig(
         text_config=text,
@@ -208,25 +220,26 @@ def make_processor(tokenizer: Qwen2Tokenizer) -> Qwen3VLProcessor:
     )
 
 
-def make_tiny_backbone(out_dir: str | Path, seed: int = 0) -> Path:
-    """Write a random-weight tiny Qwen3-VL model and its processor to ``out_dir``; return the path."""
+def make_tiny_backbone(out_dir: str | Path, seed: int = 0, size: str = "tiny") -> Path:
+    """Write a random-weight small Qwen3-VL model and its processor to ``out_dir``; return the path."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     tokenizer = make_tokenizer()
     torch.manual_seed(seed)
-    model = Qwen3VLForConditionalGeneration._from_config(make_config(tokenizer), dtype=torch.float32)
+    model = Qwen3VLForConditionalGeneration._from_config(make_config(tokenizer, size), dtype=torch.float32)
     model.save_pretrained(out_dir, safe_serialization=True)
     make_processor(tokenizer).save_pretrained(out_dir)
     return out_dir
 
 
 def main() -> None:
-    """Console entry point: ``vlact-make-tiny-backbone OUT_DIR [--seed N]``."""
+    """Console entry point: ``vlact-make-tiny-backbone OUT_DIR [--seed N] [--size tiny|mid]``."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("out_dir", type=Path)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--size", choices=sorted(SIZES), default="tiny")
     args = parser.parse_args()
-    print(make_tiny_backbone(args.out_dir, seed=args.seed))
+    print(make_tiny_backbone(args.out_dir, seed=args.seed, size=args.size))
 
 
 if __name__ == "__main__":

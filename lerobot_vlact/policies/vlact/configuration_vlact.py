@@ -122,6 +122,12 @@ class VLActConfig(PreTrainedConfig):
             if len(feature.shape) != 3 or feature.shape[0] != 3:
                 raise ValueError(f"{key}: expected an RGB image feature of shape (3, H, W), found {feature.shape}")
 
+    def fill_embodiment(self, dataset_meta) -> None:
+        """Unset `embodiment` takes the dataset's `robot_type` (LeRobot passes the metadata to the policy)."""
+        robot_type = getattr(dataset_meta, "robot_type", None)
+        if self.embodiment is None and robot_type:
+            self.embodiment = str(robot_type)
+
     @property
     def camera_keys(self) -> list[str]:
         """Camera keys in the order their images enter the prompt."""

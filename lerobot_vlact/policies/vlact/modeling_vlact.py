@@ -31,7 +31,7 @@ class VLActPolicy(PreTrainedPolicy):
     def __init__(self, config: VLActConfig, dataset_stats=None, dataset_meta=None, **kwargs):
         super().__init__(config)
         config.validate_features()
-        self.config = config
+        config.fill_embodiment(dataset_meta)
         self.backbone = QwenVLBackbone(config)
         self.head: ActionHead = OFTHead(
             input_dim=self.backbone.hidden_size,

@@ -29,8 +29,7 @@ REQUIRED_STATS = {
 
 def resolve_embodiment(config: VLActConfig, dataset_meta: Any | None) -> str:
     """The robot name for the prompt: the config's, else the dataset's `robot_type`."""
-    if config.embodiment is None and dataset_meta is not None and getattr(dataset_meta, "robot_type", None):
-        config.embodiment = str(dataset_meta.robot_type)
+    config.fill_embodiment(dataset_meta)
     if not config.embodiment:
         raise ValueError(
             "--policy.embodiment: expected a robot name for the prompt, found none "

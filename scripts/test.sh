@@ -1,0 +1,7 @@
+#!/usr/bin/env bash
+# The test suite, offline on CPU: sets up .venv/ if needed, then runs pytest on tests/.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+export HF_HUB_OFFLINE=1 HF_DATASETS_OFFLINE=1 MUJOCO_GL="${MUJOCO_GL:-egl}" TOKENIZERS_PARALLELISM=false
+exec .venv/bin/python -m pytest -p no:cacheprovider "$@"

@@ -1,0 +1,76 @@
+"""Bad input fails early with a message naming the key, what was expected and what was found."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from factories import make_batch, make_config, make_stats
+
+from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
+
+
+@pytest.fixture()
+def preprocessor(tiny_vlm):
+    pre, _ = make_vlact_pre_post_processors(make_config(tiny_vlm), make_stats())
+    return pre
+
+
+def test_missing_camera(preprocessor):
+    batch = make_batch()
+    del batch["observation.images.image2"]
+    with pytest.raises(KeyError, match=r"camera 'observation.images.image2': expected .* found only \['observation.images.image'\]"):
+        preprocessor(batch)
+
+
+def test_action_dimension_differs_from_config(preprocessor):
+    batch = make_batch()
+    batch["action"] = torch.zeros(2, 4, 6)
+    with pytest.raises(ValueError, match=r"'action': expected 7 dims per step .* found 6"):
+        preprocessor(batch)
+
+
+@pytest.mark.parametrize("task", ["", "   "])
+def test_empty_task(preprocessor, task):
+    batch = make_batch()
+    batch["task"] = ["pick up the bowl", task]
+    with pytest.raises(ValueError, match=r"'task'\[1\]: expected a non-empty instruction string, found"):
+        preprocessor(batch)
+
+
+def test_image_of_wrong_dtype(preprocessor):
+    batch = make_batch()
+    batch["observation.images.image"] = (batch["observation.images.image"] * 255).to(torch.uint8)
+    with pytest.raises(TypeError, match=r"camera 'observation.images.image': expected a float image .* found torch.uint8"):
+        preprocessor(batch)
+
+
+def test_image_of_wrong_shape(preprocessor):
+    batch = make_batch()
+    batch["observation.images.image"] = batch["observation.images.image"].permute(0, 2, 3, 1)  # channels last
+    with pytest.raises(ValueError, match=r"camera 'observation.images.image': expected shape \(B, 3, H, W\) .* found \(2, 48, 48, 3\)"):
+        preprocessor(batch)
+
+
+def test_unknown_backbone_folder(tmp_path, tiny_vlm):
+    missing = tmp_path / "no_such_model"
+    with pytest.raises(FileNotFoundError, match=r"--policy.vlm_name_or_path: .* found '.*no_such_model', which is not an existing folder"):
+        VLActPolicy(make_config(str(missing)))
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match=r"--policy.vlm_name_or_path: expected a Qwen3-VL folder with config.json"):
+        VLActPolicy(make_config(str(tmp_path / "empty")))
+
+
+def test_missing_normalisation_stats(tiny_vlm):
+    stats = make_stats()
+    del stats["action"]["std"]
+    with pytest.raises(ValueError, match=r"normalisation stats for 'action' \(MEAN_STD\): expected \['mean', 'std'\], found \['mean'\]"):
+        make_vlact_pre_post_processors(make_config(tiny_vlm), stats)
+
+
+def test_config_field_errors(tiny_vlm):
+    with pytest.raises(ValueError, match=r"--policy.n_action_steps: expected between 1 and chunk_size=4, found 5"):
+        make_config(tiny_vlm, n_action_steps=5)
+    with pytest.raises(ValueError, match=r"--policy.image_size: expected .* multiple of 32 .* found \(100, 100\)"):
+        make_config(tiny_vlm, image_size=(100, 100))
+    with pytest.raises(ValueError, match=r"--policy.dtype: expected one of .* found 'fp8'"):
+        make_config(tiny_vlm, dtype="fp8")

@@ -1,0 +1,122 @@
+"""Stock LeRobot CLIs with the plugin: lerobot-train (scratch, resume, --policy.path) and lerobot-eval in LIBERO.
+
+One short LIBERO demo is recorded with the scripted controller; everything runs in subprocesses,
+as a user would run it, so LeRobot's own plugin discovery has to find `vlact`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from lerobot_vlact import VLActPolicy
+
+BIN = Path(sys.executable).parent
+SIZE = 64  # camera height/width of the recorded demo and of the eval env
+ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+
+
+def run(cmd: list[str], timeout: int = 600) -> str:
+    result = subprocess.run(cmd, env=ENV, capture_output=True, text=True, timeout=timeout)
+    output = result.stdout + result.stderr
+    assert result.returncode == 0, f"{' '.join(cmd)}\nexit {result.returncode}\n{output[-6000:]}"
+    return output
+
+
+@pytest.fixture(scope="module")
+def libero_demo(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("data") / "libero_demo"
+    run([str(BIN / "vlact-record-libero-demo"), str(root), "--episodes", "2", "--max-steps", "12",
+         "--height", str(SIZE), "--width", str(SIZE)])
+    return root
+
+
+def train_args(vlm: str, data: Path, out: Path, steps: int) -> list[str]:
+    return [
+        str(BIN / "lerobot-train"),
+        "--policy.type=vlact", f"--policy.vlm_name_or_path={vlm}", "--policy.dtype=float32",
+        "--policy.device=cpu", "--policy.push_to_hub=false", "--policy.chunk_size=4",
+        "--policy.n_action_steps=4", "--policy.oft_hidden_dim=64", "--policy.image_size=[64,64]",
+        "--policy.scheduler_warmup_steps=1", "--policy.scheduler_decay_steps=10",
+        "--dataset.repo_id=local/libero_demo", f"--dataset.root={data}",
+        f"--output_dir={out}", f"--steps={steps}", "--batch_size=2", "--num_workers=0",
+        f"--save_freq={steps}", "--log_freq=1", "--wandb.enable=false",
+    ]
+
+
+@pytest.fixture(scope="module")
+def trained(tiny_vlm, libero_demo, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("runs") / "scratch"
+    log = run(train_args(tiny_vlm, libero_demo, out, steps=3))
+    assert "loss_oft" in log or "loss" in log
+    return out
+
+
+def test_train_from_scratch_writes_a_loadable_checkpoint(trained):
+    model_dir = trained / "checkpoints" / "last" / "pretrained_model"
+    for name in ("config.json", "model.safetensors", "train_config.json",
+                 "policy_preprocessor.json", "policy_postprocessor.json"):
+        assert (model_dir / name).is_file(), name
+    steps = json.loads((model_dir / "policy_preprocessor.json").read_text())["steps"]
+    names = [s.get("registry_name") for s in steps]
+    assert names[0] == "rename_observations_processor" and "normalizer_processor" in names
+    assert "device_processor" in names and "vlact_prompt_processor" in names
+    policy = VLActPolicy.from_pretrained(model_dir)
+    weights = load_file(str(model_dir / "model.safetensors"))
+    state = policy.state_dict()
+    assert all(torch.equal(state[k], v) for k, v in weights.items())
+
+
+def test_resume_restores_step_and_optimizer_state(trained, tiny_vlm):
+    from lerobot.optim.optimizers import load_optimizer_state
+
+    checkpoint = trained / "checkpoints" / "000003"
+    saved = load_file(str(checkpoint / "training_state" / "optimizer_state.safetensors"))
+    policy = VLActPolicy.from_pretrained(checkpoint / "pretrained_model")
+    optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1.0, betas=(0.9, 0.95))
+    optimizer.param_groups[0]["initial_lr"] = 1.0  # written by the scheduler in a real run
+    optimizer = load_optimizer_state(optimizer, checkpoint / "training_state")
+    params = policy.get_optim_params()
+    for index, param in enumerate(params):
+        state = optimizer.state[param]
+        assert state["exp_avg"].shape == param.shape  # each saved moment lands on its own parameter
+        assert torch.equal(state["exp_avg"], saved[f"state/{index}/exp_avg"])
+        assert torch.equal(state["exp_avg_sq"], saved[f"state/{index}/exp_avg_sq"])
+    assert optimizer.param_groups[0]["lr"] != 1.0  # the saved schedule's lr replaced ours
+
+    config = checkpoint / "pretrained_model" / "train_config.json"
+    log = run([str(BIN / "lerobot-train"), "--resume=true", f"--config_path={config}", "--steps=4", "--save_freq=4"])
+    assert "Resuming" in log or "resum" in log.lower()
+    step = json.loads((trained / "checkpoints" / "last" / "training_state" / "training_step.json").read_text())
+    assert step["step"] == 4
+
+
+def test_fine_tune_from_policy_path(trained, libero_demo, tmp_path):
+    model_dir = trained / "checkpoints" / "000003" / "pretrained_model"
+    out = tmp_path / "finetune"
+    run([str(BIN / "lerobot-train"), f"--policy.path={model_dir}", "--policy.push_to_hub=false",
+         "--policy.device=cpu", "--dataset.repo_id=local/libero_demo", f"--dataset.root={libero_demo}",
+         f"--output_dir={out}", "--steps=2", "--batch_size=2", "--num_workers=0", "--save_freq=2",
+         "--wandb.enable=false"])
+    tuned = VLActPolicy.from_pretrained(out / "checkpoints" / "last" / "pretrained_model")
+    base = VLActPolicy.from_pretrained(model_dir)
+    changed = [k for k, v in tuned.state_dict().items() if not torch.equal(v, base.state_dict()[k])]
+    assert changed, "fine-tuning changed no weight"
+
+
+def test_eval_in_libero(trained, tmp_path):
+    model_dir = trained / "checkpoints" / "last" / "pretrained_model"
+    out = tmp_path / "eval"
+    run([str(BIN / "lerobot-eval"), f"--policy.path={model_dir}", "--policy.device=cpu",
+         "--env.type=libero", "--env.task=libero_object", "--env.task_ids=[0]",
+         f"--env.observation_height={SIZE}", f"--env.observation_width={SIZE}", "--env.episode_length=8",
+         "--eval.n_episodes=1", "--eval.batch_size=1", f"--output_dir={out}"])
+    info = json.loads((out / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 1
