@@ -51,3 +51,9 @@ def make_batch(batch_size: int = 2, seed: int = 0, with_action: bool = True) -> 
         batch["action"] = torch.randn(batch_size, CHUNK, ACTION_DIM, generator=g)
         batch["action_is_pad"] = torch.zeros(batch_size, CHUNK, dtype=torch.bool)
     return batch
+
+
+TINY_HEADS = dict(
+    pi_width=32, pi_depth=2, pi_heads=4, pi_mlp_dim=64,
+    gr00t_width=32, gr00t_depth=2, gr00t_heads=4,
+)

@@ -22,11 +22,19 @@ def test_missing_camera(preprocessor):
         preprocessor(batch)
 
 
-def test_action_dimension_differs_from_config(preprocessor):
-    batch = make_batch()
-    batch["action"] = torch.zeros(2, 4, 6)
-    with pytest.raises(ValueError, match=r"'action': expected 7 dims per step .* found 6"):
-        preprocessor(batch)
+def test_action_dimension_differs_from_config(tiny_vlm, preprocessor):
+    policy = VLActPolicy(make_config(tiny_vlm))
+    batch = preprocessor(make_batch())
+    batch["action"] = batch["action"][..., :6]
+    with pytest.raises(ValueError, match=r"'action': expected \(B, 4, 7\), found \(2, 4, 6\)"):
+        policy.forward(batch)
+
+
+def test_stats_of_another_action_dimension(tiny_vlm):
+    stats = make_stats()
+    stats["action"] = {"mean": torch.zeros(6), "std": torch.ones(6)}
+    with pytest.raises(ValueError, match=r"stats 'action.mean': expected shape \(7,\) .* found \(6,\)"):
+        make_vlact_pre_post_processors(make_config(tiny_vlm), stats)
 
 
 @pytest.mark.parametrize("task", ["", "   "])

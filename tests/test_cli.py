@@ -120,3 +120,39 @@ def test_eval_in_libero(trained, tmp_path):
          "--eval.n_episodes=1", "--eval.batch_size=1", f"--output_dir={out}"])
     info = json.loads((out / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 1
+
+
+@pytest.fixture(scope="module")
+def trained_three_heads(tiny_vlm, libero_demo, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("runs") / "three_heads"
+    heads = ["--policy.heads=[oft,pi,gr00t]", "--policy.pi_width=32", "--policy.pi_depth=2",
+             "--policy.pi_heads=4", "--policy.pi_mlp_dim=64", "--policy.gr00t_width=32",
+             "--policy.gr00t_depth=2", "--policy.gr00t_heads=4"]
+    log = run(train_args(tiny_vlm, libero_demo, out, steps=3) + heads)
+    for name in ("loss_oft", "loss_pi", "loss_gr00t"):
+        assert name in log, name
+    return out / "checkpoints" / "last" / "pretrained_model"
+
+
+@pytest.mark.parametrize("head", ["oft", "pi", "gr00t"])
+def test_eval_three_heads_with_each_inference_head(trained_three_heads, tmp_path, head):
+    out = tmp_path / f"eval_{head}"
+    run([str(BIN / "lerobot-eval"), f"--policy.path={trained_three_heads}", "--policy.device=cpu",
+         f"--policy.inference_head={head}", "--env.type=libero", "--env.task=libero_object",
+         "--env.task_ids=[0]", f"--env.observation_height={SIZE}", f"--env.observation_width={SIZE}",
+         "--env.episode_length=8", "--eval.n_episodes=1", "--eval.batch_size=1", f"--output_dir={out}"])
+    assert json.loads((out / "eval_info.json").read_text())["overall"]["n_episodes"] == 1
+
+
+def test_fine_tune_with_a_fresh_head(trained_three_heads, libero_demo, tmp_path):
+    out = tmp_path / "fresh_head"
+    log = run([str(BIN / "lerobot-train"), f"--policy.path={trained_three_heads}", "--policy.push_to_hub=false",
+               "--policy.device=cpu", '--policy.heads=["pi"]', "--policy.reset_heads=true",
+               "--dataset.repo_id=local/libero_demo", f"--dataset.root={libero_demo}", f"--output_dir={out}",
+               "--steps=2", "--batch_size=2", "--num_workers=0", "--save_freq=2", "--wandb.enable=false"])
+    assert "reset_heads: dropped" in log and "heads.oft.mlp.0.weight" in log
+    assert "reset_heads: freshly initialised" in log
+    tuned_dir = out / "checkpoints" / "last" / "pretrained_model"
+    tuned = VLActPolicy.from_pretrained(tuned_dir)  # strict: its own pi head, no reset again
+    assert list(tuned.heads) == ["pi"]
+    assert json.loads((tuned_dir / "config.json").read_text())["reset_heads"] is False

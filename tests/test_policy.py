@@ -53,7 +53,7 @@ def test_padded_steps_do_not_count(policy_and_processors):
 
 def test_save_load_round_trip_is_exact(policy_and_processors, tmp_path, monkeypatch):
     policy, pre, _ = policy_and_processors
-    policy.head.mlp[-1].bias.data.normal_()  # make the prediction depend on trained-looking weights
+    policy.heads["oft"].mlp[-1].bias.data.normal_()  # make the prediction depend on trained-looking weights
     policy.save_pretrained(tmp_path / "ckpt")
     moved = tmp_path / "moved"
     shutil.move(tmp_path / "ckpt", moved)
@@ -77,7 +77,7 @@ def test_restore_rejects_a_checkpoint_that_does_not_match(policy_and_processors,
     policy, _, _ = policy_and_processors
     policy.save_pretrained(tmp_path / "ckpt")
     config = dataclasses.replace(policy.config, oft_num_blocks=3)
-    with pytest.raises(RuntimeError, match=r"head\.mlp"):
+    with pytest.raises(RuntimeError, match=r"heads\.oft\.mlp"):
         VLActPolicy.from_pretrained(tmp_path / "ckpt", config=config)
 
 

@@ -1,7 +1,7 @@
 """Input steps: check what reaches the policy before any work is done, and resize camera images.
 
-`VLActCheckInputsStep` runs before the normalizer (so a wrong key or shape is reported in plain
-words, not as a broadcasting error); `VLActResizeImagesStep` runs after the device step, so the
+`VLActCheckInputsStep` runs before the normalizer (so a missing camera or a wrong image is
+reported in plain words); `VLActResizeImagesStep` runs after the device step, so the
 resize happens on the accelerator.
 """
 
@@ -20,10 +20,13 @@ from lerobot.processor import ObservationProcessorStep, ProcessorStep, Processor
 @dataclass
 @ProcessorStepRegistry.register(name="vlact_check_inputs_processor")
 class VLActCheckInputsStep(ProcessorStep):
-    """Every camera present as a float (B, 3, H, W) or (3, H, W) image; the action (if any) of `action_dim`."""
+    """Every camera present as a float (B, 3, H, W) or (3, H, W) image.
+
+    Action dimensions are checked by the policy against its own config, which LeRobot keeps
+    current when a checkpoint is fine-tuned on a new robot (this step's saved JSON is not).
+    """
 
     camera_keys: list[str] = field(default_factory=list)
-    action_dim: int = 0
 
     def __call__(self, transition):
         observation = transition.get(TransitionKey.OBSERVATION) or {}
@@ -43,16 +46,10 @@ class VLActCheckInputsStep(ProcessorStep):
                     f"camera '{key}': expected shape (B, 3, H, W) or (3, H, W) (channels first, RGB), "
                     f"found {tuple(image.shape)}"
                 )
-        action = transition.get(TransitionKey.ACTION)
-        if isinstance(action, torch.Tensor) and action.shape[-1] != self.action_dim:
-            raise ValueError(
-                f"'action': expected {self.action_dim} dims per step (policy output feature), "
-                f"found {action.shape[-1]} (shape {tuple(action.shape)})"
-            )
         return transition
 
     def get_config(self) -> dict[str, Any]:
-        return {"camera_keys": list(self.camera_keys), "action_dim": self.action_dim}
+        return {"camera_keys": list(self.camera_keys)}
 
     def transform_features(
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]

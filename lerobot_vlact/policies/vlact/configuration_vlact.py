@@ -38,8 +38,23 @@ class VLActConfig(PreTrainedConfig):
         embodiment: robot name written into the prompt; None takes the dataset's `robot_type`.
         chunk_size: number of future actions predicted per chunk (the paper pre-trains with 50).
         n_action_steps: actions executed from each chunk before predicting the next one.
+        heads: action heads trained on the one backbone pass (any non-empty subset of
+            oft, pi, gr00t; the paper pre-trains all three: L_action = L_OFT + L_PI + L_GR00T).
+        head_loss_weights: per-head loss weight (missing heads weigh 1).
+        inference_head: the head `select_action` uses (default: the first of `heads`).
+        reset_heads: when loading weights from a checkpoint, keep only its backbone and
+            initialise the heads afresh (fine-tuning with a new head or a new action space).
+            Applied once: the run's own checkpoints store it as false.
         oft_hidden_dim: width of the OFT MLP (the paper: 5120 for the 2560-wide 4B backbone).
         oft_num_blocks: residual blocks in the OFT MLP (the paper: 2).
+        pi_width, pi_depth, pi_heads, pi_mlp_dim: the PI action expert (Qwen3-0.6B-sized
+            layers: 28 x 1024, 16 heads, MLP 3072).
+        gr00t_width, gr00t_depth, gr00t_heads: the GR00T DiT (16 x 768, 12 heads).
+        gr00t_use_state: add a proprioceptive state token to the GR00T head.
+        gr00t_num_embodiments: embodiment-specific input/output projections of the GR00T head.
+        flow_noise_draws: noise draws per sample per training step (R), reusing one backbone pass.
+        flow_steps: Euler integration steps at inference.
+        flow_beta_alpha, flow_beta_beta, flow_time_scale: t = scale * (1 - s), s ~ Beta(alpha, beta).
         optimizer_*, scheduler_*: AdamW and cosine-with-warmup presets (the paper's recipe).
     """
 
@@ -62,9 +77,27 @@ class VLActConfig(PreTrainedConfig):
     chunk_size: int = 50
     n_action_steps: int = 50
 
-    # OFT head.
+    # Heads.
+    heads: list[str] = field(default_factory=lambda: ["oft"])
+    head_loss_weights: dict[str, float] = field(default_factory=dict)
+    inference_head: str | None = None
+    reset_heads: bool = False
     oft_hidden_dim: int = 5120
     oft_num_blocks: int = 2
+    pi_width: int = 1024
+    pi_depth: int = 28
+    pi_heads: int = 16
+    pi_mlp_dim: int = 3072
+    gr00t_width: int = 768
+    gr00t_depth: int = 16
+    gr00t_heads: int = 12
+    gr00t_use_state: bool = True
+    gr00t_num_embodiments: int = 1
+    flow_noise_draws: int = 2
+    flow_steps: int = 4
+    flow_beta_alpha: float = 1.5
+    flow_beta_beta: float = 1.0
+    flow_time_scale: float = 0.999
 
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
@@ -102,12 +135,37 @@ class VLActConfig(PreTrainedConfig):
                 f"--policy.n_action_steps: expected between 1 and chunk_size={self.chunk_size}, "
                 f"found {self.n_action_steps}"
             )
+        self._check_heads()
         self.image_size = tuple(self.image_size)
         if len(self.image_size) != 2 or min(self.image_size) < 32 or any(s % 32 for s in self.image_size):
             raise ValueError(
                 "--policy.image_size: expected (height, width), each a multiple of 32 "
                 f"(patch 16 x merge 2), found {self.image_size}"
             )
+
+    def _check_heads(self) -> None:
+        known = ("oft", "pi", "gr00t")
+        if not self.heads or len(set(self.heads)) != len(self.heads) or set(self.heads) - set(known):
+            raise ValueError(f"--policy.heads: expected a non-empty subset of {list(known)}, found {self.heads}")
+        if set(self.head_loss_weights) - set(self.heads):
+            raise ValueError(
+                f"--policy.head_loss_weights: expected keys among heads {self.heads}, "
+                f"found {sorted(self.head_loss_weights)}"
+            )
+        if self.inference_head is not None and self.inference_head not in self.heads:
+            raise ValueError(f"--policy.inference_head: expected one of {self.heads}, found {self.inference_head!r}")
+        if self.flow_noise_draws < 1 or self.flow_steps < 1:
+            raise ValueError(
+                "--policy.flow_noise_draws / --policy.flow_steps: expected >= 1, "
+                f"found {self.flow_noise_draws} / {self.flow_steps}"
+            )
+
+    @property
+    def active_inference_head(self) -> str:
+        return self.inference_head or self.heads[0]
+
+    def head_weight(self, head: str) -> float:
+        return float(self.head_loss_weights.get(head, 1.0))
 
     def validate_features(self) -> None:
         """Check that the dataset/env gives what VLAct reads: cameras and one action vector."""

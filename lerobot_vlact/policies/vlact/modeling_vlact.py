@@ -1,4 +1,8 @@
-"""`VLActPolicy`: cameras + prompt -> Qwen3-VL once -> z -> action head -> loss or action chunk."""
+"""`VLActPolicy`: cameras + prompt -> Qwen3-VL once -> z -> every head's masked loss -> weighted sum.
+
+Inference: the same single backbone pass, then the inference head (flow heads integrate their
+velocity field over `flow_steps`, reusing z and the keys/values derived from it).
+"""
 
 from __future__ import annotations
 
@@ -10,16 +14,16 @@ from typing import TypeVar
 import torch
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.utils.constants import ACTION
+from lerobot.utils.constants import ACTION, OBS_STATE
 from lerobot.utils.device_utils import resolve_safetensors_device
-from safetensors.torch import load_model
-from torch import Tensor
+from torch import Tensor, nn
 
 from lerobot_vlact.processors.prompt import PROMPT_KEY
 
 from .backbone import QwenVLBackbone
 from .configuration_vlact import VLActConfig
-from .heads import ActionHead, OFTHead
+from .heads import HEAD_BUILDERS
+from .weights_loading import load_policy_weights
 
 T = TypeVar("T", bound="VLActPolicy")
 
@@ -33,13 +37,13 @@ class VLActPolicy(PreTrainedPolicy):
         config.validate_features()
         config.fill_embodiment(dataset_meta)
         self.backbone = QwenVLBackbone(config)
-        self.head: ActionHead = OFTHead(
-            input_dim=self.backbone.hidden_size,
-            hidden_dim=config.oft_hidden_dim,
-            num_blocks=config.oft_num_blocks,
-            chunk_size=config.chunk_size,
-            action_dim=config.action_dim,
+        state = config.input_features.get(OBS_STATE)
+        state_dim = state.shape[0] if state is not None else 0
+        self.heads = nn.ModuleDict(
+            {name: HEAD_BUILDERS[name](config, self.backbone.hidden_size, state_dim) for name in config.heads}
         )
+        # Action-query tokens are in the prompt whenever a head reads them, for every head alike.
+        self.n_queries = max(head.n_queries for head in self.heads.values())
         self.reset()
 
     # ---- loading -------------------------------------------------------------------------
@@ -56,20 +60,10 @@ class VLActPolicy(PreTrainedPolicy):
 
     @classmethod
     def _load_as_safetensor(cls, model: T, model_file: str, map_location: str, strict: bool) -> T:
-        """Every checkpoint tensor must fill a parameter and vice versa (no silent partial load)."""
-        missing, unexpected = load_model(
-            model, model_file, strict=False, device=resolve_safetensors_device(map_location)
-        )
-        # Tied weights (Qwen3-VL ties embeddings and lm_head) are saved once: loading one fills both.
-        state = model.state_dict()
-        loaded = {state[k].data_ptr() for k in state.keys() - set(missing)}
-        missing = sorted(k for k in missing if state[k].data_ptr() not in loaded)
-        unexpected = sorted(unexpected)
-        if missing or unexpected:
-            raise RuntimeError(
-                f"{model_file}: checkpoint does not match the policy; "
-                f"missing {len(missing)} keys {missing[:10]}, unexpected {len(unexpected)} keys {unexpected[:10]}"
-            )
+        """Strict load, or backbone-only with `reset_heads` (see `weights_loading`)."""
+        device = resolve_safetensors_device(map_location)
+        model.load_report = load_policy_weights(model, model_file, device, model.config.reset_heads)
+        model.config.reset_heads = False  # applied; this run's checkpoints reload their own heads
         return model
 
     # ---- training ------------------------------------------------------------------------
@@ -84,7 +78,10 @@ class VLActPolicy(PreTrainedPolicy):
         if PROMPT_KEY not in batch:
             raise KeyError(f"'{PROMPT_KEY}': expected from VLAct's preprocessor, found keys {sorted(batch)}")
         images = [batch[key] for key in self.config.camera_keys]
-        return self.backbone(images, list(batch[PROMPT_KEY]), self.head.n_queries)
+        return self.backbone(images, list(batch[PROMPT_KEY]), self.n_queries)
+
+    def _extras(self, batch: dict) -> dict:
+        return {"state": batch.get(OBS_STATE), "embodiment_id": batch.get("vlact_embodiment_id")}
 
     def forward(self, batch: dict) -> tuple[Tensor, dict]:
         actions = batch[ACTION]
@@ -95,8 +92,13 @@ class VLActPolicy(PreTrainedPolicy):
         if f"{ACTION}_is_pad" in batch:
             valid = valid & ~batch[f"{ACTION}_is_pad"].unsqueeze(-1)
         z, z_mask = self._encode(batch)
-        loss = self.head.loss(z, z_mask, actions.float(), valid)
-        return loss, {"loss_oft": loss.item()}
+        extras = self._extras(batch)
+        total, info = 0.0, {}
+        for name, head in self.heads.items():
+            head_loss = head.loss(z, z_mask, actions.float(), valid, extras)
+            total = total + self.config.head_weight(name) * head_loss
+            info[f"loss_{name}"] = head_loss.item()
+        return total, info
 
     # ---- inference -----------------------------------------------------------------------
     def _autocast(self, device: torch.device):
@@ -104,12 +106,13 @@ class VLActPolicy(PreTrainedPolicy):
         return torch.autocast(device_type=device.type, dtype=dtype, enabled=dtype != torch.float32)
 
     @torch.no_grad()
-    def predict_action_chunk(self, batch: dict, **kwargs) -> Tensor:
-        """(B, chunk_size, action_dim) normalised actions; one backbone pass."""
+    def predict_action_chunk(self, batch: dict, noise: Tensor | None = None, **kwargs) -> Tensor:
+        """(B, chunk_size, action_dim) normalised actions from the inference head; one backbone pass."""
         device = batch[self.config.camera_keys[0]].device
+        head = self.heads[self.config.active_inference_head]
         with self._autocast(device):
             z, z_mask = self._encode(batch)
-            return self.head.sample(z, z_mask).float()
+            return head.sample(z, z_mask, self._extras(batch), noise=noise).float()
 
     @torch.no_grad()
     def select_action(self, batch: dict, **kwargs) -> Tensor:

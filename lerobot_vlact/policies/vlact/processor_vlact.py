@@ -39,7 +39,7 @@ def resolve_embodiment(config: VLActConfig, dataset_meta: Any | None) -> str:
 
 
 def check_stats(config: VLActConfig, dataset_stats: dict | None) -> None:
-    """Every normalised feature must have its statistics: never a silent pass-through."""
+    """Every normalised feature must have statistics of its own shape: never a silent pass-through."""
     for key, feature in {**config.input_features, **config.output_features}.items():
         mode = config.normalization_mapping.get(feature.type.value, NormalizationMode.IDENTITY)
         needed = REQUIRED_STATS.get(mode, ())
@@ -50,6 +50,13 @@ def check_stats(config: VLActConfig, dataset_stats: dict | None) -> None:
                 f"normalisation stats for '{key}' ({mode.value}): expected {list(needed)}, "
                 f"found {sorted(found)}"
             )
+        for name in needed:
+            shape = tuple(torch.as_tensor(found[name]).shape)
+            if shape != tuple(feature.shape):
+                raise ValueError(
+                    f"normalisation stats '{key}.{name}': expected shape {tuple(feature.shape)} "
+                    f"(the policy's feature), found {shape}"
+                )
 
 
 def make_vlact_pre_post_processors(
@@ -62,7 +69,7 @@ def make_vlact_pre_post_processors(
     pre = [
         steps.rename_observations,
         steps.add_batch_dim,
-        VLActCheckInputsStep(camera_keys=config.camera_keys, action_dim=config.action_dim),
+        VLActCheckInputsStep(camera_keys=config.camera_keys),
         VLActPromptStep(embodiment=resolve_embodiment(config, dataset_meta)),
         steps.normalize,
         steps.to_device,

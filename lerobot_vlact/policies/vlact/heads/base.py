@@ -12,18 +12,19 @@ class ActionHead(nn.Module, ABC):
 
     z: (B, L, D) last hidden states, left-padded; z_mask: (B, L), 1 on real tokens.
     `n_queries` action-query tokens are appended to the prompt for this head (0 if none):
-    they are the last `n_queries` positions of z.
+    they are the last `n_queries` positions of z. `extras` holds optional per-sample inputs:
+    "state" (B, state_dim) normalised proprioception, "embodiment_id" (B,) long.
     """
 
     n_queries: int = 0
 
     @abstractmethod
-    def loss(self, z: Tensor, z_mask: Tensor, actions: Tensor, valid: Tensor) -> Tensor:
+    def loss(self, z: Tensor, z_mask: Tensor, actions: Tensor, valid: Tensor, extras: dict) -> Tensor:
         """Scalar training loss; valid (B, chunk_size, action_dim) is 1 where a target counts."""
 
     @abstractmethod
-    def sample(self, z: Tensor, z_mask: Tensor) -> Tensor:
-        """Predicted chunk (B, chunk_size, action_dim) for inference."""
+    def sample(self, z: Tensor, z_mask: Tensor, extras: dict, noise: Tensor | None = None) -> Tensor:
+        """Predicted chunk (B, chunk_size, action_dim) for inference (`noise`: flow heads' start)."""
 
 
 def masked_mean(values: Tensor, valid: Tensor) -> Tensor:

@@ -40,8 +40,8 @@ class OFTHead(ActionHead):
     def forward(self, z: Tensor) -> Tensor:
         return self.mlp(z[:, -self.n_queries :].float())
 
-    def loss(self, z: Tensor, z_mask: Tensor, actions: Tensor, valid: Tensor) -> Tensor:
+    def loss(self, z: Tensor, z_mask: Tensor, actions: Tensor, valid: Tensor, extras: dict) -> Tensor:
         return masked_mean((self(z) - actions).abs(), valid)
 
-    def sample(self, z: Tensor, z_mask: Tensor) -> Tensor:
+    def sample(self, z: Tensor, z_mask: Tensor, extras: dict, noise: Tensor | None = None) -> Tensor:
         return self(z)

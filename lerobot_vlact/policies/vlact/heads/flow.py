@@ -1,0 +1,73 @@
+"""Flow matching shared by the PI and GR00T heads (t = 1 is data, t = 0 is noise).
+
+Training: t = scale * (1 - s), s ~ Beta(alpha, beta); x_t = (1 - t) * noise + t * action;
+the head regresses the velocity action - noise. R noise draws per sample reuse one backbone
+pass: the head's context (keys/values derived from z) is computed once and repeated.
+Inference: Euler integration from noise at t = 0 to t = 1 in `steps` steps, same context.
+"""
+
+from __future__ import annotations
+
+from abc import abstractmethod
+
+import torch
+from torch import Tensor
+
+from .base import ActionHead, masked_mean
+
+
+def repeat_batch(value, times: int):
+    """Repeat every tensor in a (nested) context along its batch dimension."""
+    if isinstance(value, Tensor):
+        return value.repeat(times, *([1] * (value.ndim - 1)))
+    if isinstance(value, (list, tuple)):
+        return type(value)(repeat_batch(v, times) for v in value)
+    if isinstance(value, dict):
+        return {k: repeat_batch(v, times) for k, v in value.items()}
+    return value
+
+
+class FlowHead(ActionHead):
+    """A head that predicts velocities; subclasses define `context` and `velocity`."""
+
+    def __init__(self, chunk_size: int, action_dim: int, noise_draws: int, steps: int,
+                 beta_alpha: float, beta_beta: float, time_scale: float):
+        super().__init__()
+        self.chunk_size = chunk_size
+        self.action_dim = action_dim
+        self.noise_draws = noise_draws
+        self.steps = steps
+        self.time_scale = time_scale
+        self.time_dist = torch.distributions.Beta(torch.tensor(beta_alpha), torch.tensor(beta_beta))
+
+    @abstractmethod
+    def context(self, z: Tensor, z_mask: Tensor, extras: dict) -> dict:
+        """Everything derived from z (and state) once per backbone pass: batch-first tensors."""
+
+    @abstractmethod
+    def velocity(self, x_t: Tensor, t: Tensor, context: dict) -> Tensor:
+        """(B, chunk, action_dim) noisy actions and (B,) times -> (B, chunk, action_dim) velocity."""
+
+    def sample_time(self, n: int, device) -> Tensor:
+        return self.time_scale * (1.0 - self.time_dist.sample((n,)).to(device))
+
+    def loss(self, z: Tensor, z_mask: Tensor, actions: Tensor, valid: Tensor, extras: dict) -> Tensor:
+        context = repeat_batch(self.context(z, z_mask, extras), self.noise_draws)
+        actions = actions.repeat(self.noise_draws, 1, 1)
+        valid = valid.repeat(self.noise_draws, 1, 1)
+        noise = torch.randn_like(actions)
+        t = self.sample_time(actions.shape[0], actions.device)
+        x_t = (1 - t[:, None, None]) * noise + t[:, None, None] * actions
+        v = self.velocity(x_t, t, context)
+        return masked_mean((v.float() - (actions - noise)) ** 2, valid)
+
+    def sample(self, z: Tensor, z_mask: Tensor, extras: dict, noise: Tensor | None = None) -> Tensor:
+        context = self.context(z, z_mask, extras)
+        x = noise if noise is not None else torch.randn(
+            z.shape[0], self.chunk_size, self.action_dim, device=z.device
+        )
+        dt = 1.0 / self.steps
+        for i in range(self.steps):
+            t = torch.full((x.shape[0],), i * dt, device=x.device)
+            x = x + dt * self.velocity(x, t, context).float()
+        return x

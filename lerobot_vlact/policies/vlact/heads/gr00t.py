@@ -1,0 +1,97 @@
+"""GR00T head: a DiT flow-matching motor module (GR00T N1-style).
+
+Noisy actions (and optionally the proprioceptive state, as one extra token) are embedded by
+embodiment-specific projections; DiT blocks alternate cross-attention to z (even blocks,
+honouring z's padding mask) and self-attention over the motor tokens (odd blocks); every block
+is conditioned on the flow time through AdaLN (shift, scale, gate; zero-initialised). An
+embodiment-specific projection decodes the action tokens. Projections of embodiments absent
+from a batch receive no gradient (their `.grad` stays None, so AdamW skips them).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from .base import init_linear
+from .flow import FlowHead
+from .layers import Attention, TimeEmbedding, feed_forward, zero_init
+
+
+def per_embodiment(layers: nn.ModuleList, x: Tensor, ids: Tensor) -> Tensor:
+    """Apply layers[ids[b]] to x[b]; only the embodiments present run."""
+    if len(layers) == 1:
+        return layers[0](x)
+    out = None
+    for eid in ids.unique().tolist():
+        rows = ids == eid
+        y = layers[eid](x[rows])
+        out = y.new_zeros(x.shape[0], *y.shape[1:]) if out is None else out
+        out[rows] = y
+    return out
+
+
+class DiTBlock(nn.Module):
+    def __init__(self, width: int, heads: int, z_dim: int | None):
+        super().__init__()
+        self.norm_attn = nn.LayerNorm(width, elementwise_affine=False)
+        self.attn = Attention(width, heads, kv_dim=z_dim)
+        self.norm_ff = nn.LayerNorm(width, elementwise_affine=False)
+        self.ff = feed_forward(width, 4 * width)
+        self.ada = zero_init(nn.Linear(width, 6 * width))
+        self.is_cross = z_dim is not None
+
+    def forward(self, x: Tensor, cond: Tensor, z_kv, z_mask: Tensor) -> Tensor:
+        s1, b1, g1, s2, b2, g2 = self.ada(cond)[:, None].chunk(6, dim=-1)
+        h = self.norm_attn(x) * (1 + s1) + b1
+        kv = z_kv if self.is_cross else self.attn.project_kv(h)
+        x = x + (1 + g1) * self.attn(h, kv, z_mask if self.is_cross else None)
+        h = self.norm_ff(x) * (1 + s2) + b2
+        return x + (1 + g2) * self.ff(h)
+
+
+class GR00THead(FlowHead):
+    """Velocity field v(x_t, t; z, state, embodiment); z's keys/values projected once per pass."""
+
+    def __init__(self, z_dim: int, width: int, depth: int, heads: int, state_dim: int,
+                 num_embodiments: int, **flow):
+        super().__init__(**flow)
+        self.use_state = state_dim > 0
+        self.z_norm = nn.LayerNorm(z_dim)
+        self.action_in = nn.ModuleList(nn.Linear(self.action_dim, width) for _ in range(num_embodiments))
+        self.state_in = nn.ModuleList(nn.Linear(state_dim, width) for _ in range(num_embodiments if self.use_state else 0))
+        self.position = nn.Parameter(torch.zeros(1, self.chunk_size + int(self.use_state), width))
+        self.time = TimeEmbedding(width)
+        self.blocks = nn.ModuleList(DiTBlock(width, heads, z_dim if i % 2 == 0 else None) for i in range(depth))
+        self.final_norm = nn.LayerNorm(width, elementwise_affine=False)
+        self.final_ada = zero_init(nn.Linear(width, 2 * width))
+        self.action_out = nn.ModuleList(nn.Linear(width, self.action_dim) for _ in range(num_embodiments))
+        init_linear(self)
+        for block in self.blocks:
+            zero_init(block.ada)
+        zero_init(self.final_ada)
+        nn.init.trunc_normal_(self.position, std=0.02)
+
+    def context(self, z: Tensor, z_mask: Tensor, extras: dict) -> dict:
+        z = self.z_norm(z.to(self.z_norm.weight.dtype))
+        ids = extras.get("embodiment_id")
+        ids = torch.zeros(z.shape[0], dtype=torch.long, device=z.device) if ids is None else ids.long()
+        context = {"kv": [b.attn.project_kv(z) if b.is_cross else None for b in self.blocks],
+                   "mask": z_mask, "ids": ids}
+        if self.use_state:
+            if extras.get("state") is None:
+                raise KeyError("GR00T head with a state token: expected 'observation.state' in the batch, found none")
+            context["state_token"] = per_embodiment(self.state_in, extras["state"].float(), ids)[:, None]
+        return context
+
+    def velocity(self, x_t: Tensor, t: Tensor, context: dict) -> Tensor:
+        x = per_embodiment(self.action_in, x_t, context["ids"])
+        if self.use_state:
+            x = torch.cat([context["state_token"], x], dim=1)
+        x = x + self.position
+        cond = self.time(t)
+        for block, kv in zip(self.blocks, context["kv"]):
+            x = block(x, cond, kv, context["mask"])
+        shift, scale = self.final_ada(cond)[:, None].chunk(2, dim=-1)
+        x = self.final_norm(x) * (1 + scale) + shift
+        return per_embodiment(self.action_out, x[:, -self.chunk_size :], context["ids"])

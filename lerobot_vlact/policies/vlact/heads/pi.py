@@ -1,0 +1,79 @@
+"""PI head: a flow-matching action expert (pi0-style).
+
+A transformer over the K noisy action tokens; in every layer the tokens self-attend, then
+cross-attend to z (a new, zero-initialised cross-attention per layer, honouring z's padding
+mask), then pass an MLP. Time conditions every sub-block through adaptive RMSNorm (scale,
+shift and a residual gate from the time embedding; gates start at zero).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from .base import init_linear
+from .flow import FlowHead
+from .layers import Attention, TimeEmbedding, feed_forward, zero_init
+
+
+class AdaRMSNorm(nn.Module):
+    """RMSNorm whose scale/shift and the following residual's gate come from the condition."""
+
+    def __init__(self, dim: int, cond_dim: int, eps: float = 1e-6):
+        super().__init__()
+        self.eps = eps
+        self.modulation = zero_init(nn.Linear(cond_dim, 3 * dim))
+
+    def forward(self, x: Tensor, cond: Tensor) -> tuple[Tensor, Tensor]:
+        scale, shift, gate = self.modulation(cond)[:, None].chunk(3, dim=-1)
+        normed = x * torch.rsqrt(x.float().pow(2).mean(-1, keepdim=True) + self.eps).to(x.dtype)
+        return normed * (1 + scale) + shift, gate
+
+
+class ExpertLayer(nn.Module):
+    def __init__(self, width: int, heads: int, mlp_dim: int, z_dim: int):
+        super().__init__()
+        self.norm_self = AdaRMSNorm(width, width)
+        self.self_attn = Attention(width, heads)
+        self.norm_cross = AdaRMSNorm(width, width)
+        self.cross_attn = Attention(width, heads, kv_dim=z_dim)
+        self.norm_mlp = AdaRMSNorm(width, width)
+        self.mlp = feed_forward(width, mlp_dim)
+
+    def forward(self, x: Tensor, cond: Tensor, z_kv, z_mask: Tensor) -> Tensor:
+        h, gate = self.norm_self(x, cond)
+        x = x + (1 + gate) * self.self_attn(h, self.self_attn.project_kv(h))
+        h, gate = self.norm_cross(x, cond)
+        x = x + (1 + gate) * self.cross_attn(h, z_kv, z_mask)
+        h, gate = self.norm_mlp(x, cond)
+        return x + (1 + gate) * self.mlp(h)
+
+
+class PIHead(FlowHead):
+    """Velocity field v(x_t, t; z); z's per-layer keys/values are projected once per pass."""
+
+    def __init__(self, z_dim: int, width: int, depth: int, heads: int, mlp_dim: int, **flow):
+        super().__init__(**flow)
+        self.action_in = nn.Linear(self.action_dim, width)
+        self.position = nn.Parameter(torch.zeros(1, self.chunk_size, width))
+        self.time = TimeEmbedding(width)
+        self.layers = nn.ModuleList(ExpertLayer(width, heads, mlp_dim, z_dim) for _ in range(depth))
+        self.final_norm = nn.RMSNorm(width)
+        self.action_out = nn.Linear(width, self.action_dim)
+        init_linear(self)
+        for layer in self.layers:
+            for norm in (layer.norm_self, layer.norm_cross, layer.norm_mlp):
+                zero_init(norm.modulation)
+            zero_init(layer.cross_attn.out)
+        nn.init.trunc_normal_(self.position, std=0.02)
+
+    def context(self, z: Tensor, z_mask: Tensor, extras: dict) -> dict:
+        z = z.to(self.action_in.weight.dtype)
+        return {"kv": [layer.cross_attn.project_kv(z) for layer in self.layers], "mask": z_mask}
+
+    def velocity(self, x_t: Tensor, t: Tensor, context: dict) -> Tensor:
+        x = self.action_in(x_t) + self.position
+        cond = self.time(t)
+        for layer, kv in zip(self.layers, context["kv"]):
+            x = layer(x, cond, kv, context["mask"])
+        return self.action_out(self.final_norm(x))

@@ -1,0 +1,63 @@
+"""Loading a policy checkpoint: strict by default, backbone-only when the heads are reset.
+
+Nothing is dropped or left uninitialised silently: a mismatch is an error naming the keys, and
+with `reset_heads` the report lists every checkpoint key dropped and every parameter that was
+freshly initialised instead.
+"""
+
+from __future__ import annotations
+
+import logging
+
+from safetensors import safe_open
+from torch import nn
+
+HEADS_PREFIX = "heads."
+logger = logging.getLogger(__name__)
+
+
+def _tied_aliases(model: nn.Module) -> dict[str, set[str]]:
+    """For each state-dict key, the keys sharing its storage (Qwen3-VL ties embeddings and lm_head)."""
+    by_ptr: dict[int, set[str]] = {}
+    state = model.state_dict()
+    for key, tensor in state.items():
+        by_ptr.setdefault(tensor.data_ptr(), set()).add(key)
+    return {key: by_ptr[tensor.data_ptr()] for key, tensor in state.items()}
+
+
+def load_policy_weights(model: nn.Module, model_file: str, device: str, reset_heads: bool) -> dict:
+    """Fill `model` from `model_file`; returns {"loaded", "dropped", "initialised"} key lists."""
+    state = model.state_dict()
+    with safe_open(model_file, framework="pt", device=device) as f:
+        saved_keys = list(f.keys())
+        dropped = sorted(k for k in saved_keys if reset_heads and k.startswith(HEADS_PREFIX))
+        to_load = [k for k in saved_keys if k not in dropped]
+        unexpected = sorted(k for k in to_load if k not in state)
+        mismatched = [
+            f"{k}: checkpoint {tuple(f.get_slice(k).get_shape())}, policy {tuple(state[k].shape)}"
+            for k in to_load
+            if k in state and tuple(f.get_slice(k).get_shape()) != tuple(state[k].shape)
+        ]
+        if mismatched:
+            hint = " (a new head or action space: pass --policy.reset_heads=true)" if any(
+                m.startswith(HEADS_PREFIX) for m in mismatched
+            ) else ""
+            raise RuntimeError(f"{model_file}: shapes differ from the policy{hint}: {mismatched[:10]}")
+        tensors = {k: f.get_tensor(k) for k in to_load if k in state}
+
+    aliases = _tied_aliases(model)
+    covered = {alias for k in tensors for alias in aliases[k]}
+    initialised = sorted(k for k in state if reset_heads and k.startswith(HEADS_PREFIX))
+    missing = sorted(k for k in state if k not in covered and k not in initialised)
+    if missing or unexpected:
+        raise RuntimeError(
+            f"{model_file}: checkpoint does not match the policy; missing {len(missing)} keys "
+            f"{missing[:10]}, unexpected {len(unexpected)} keys {unexpected[:10]}"
+        )
+    model.load_state_dict(tensors, strict=False)
+    report = {"loaded": sorted(tensors), "dropped": dropped, "initialised": initialised}
+    logger.info("VLAct weights from %s: loaded %d tensors", model_file, len(report["loaded"]))
+    if reset_heads:
+        logger.info("reset_heads: dropped %d checkpoint tensors: %s", len(dropped), dropped)
+        logger.info("reset_heads: freshly initialised %d tensors: %s", len(initialised), initialised)
+    return report

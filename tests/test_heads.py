@@ -1,0 +1,185 @@
+"""Multi-head co-supervision: OFT, PI and GR00T on one backbone pass, and fresh-head fine-tuning."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from factories import TINY_HEADS, make_batch, make_config, make_stats
+
+from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
+from lerobot_vlact.policies.vlact import backbone as backbone_module
+
+HEAD_SETS = [["oft"], ["pi"], ["gr00t"], ["oft", "pi", "gr00t"]]
+
+
+def build(tiny_vlm, heads, seed=0, **overrides):
+    torch.manual_seed(seed)
+    config = make_config(tiny_vlm, heads=heads, **{**TINY_HEADS, **overrides})
+    policy = VLActPolicy(config)
+    pre, _ = make_vlact_pre_post_processors(config, make_stats())
+    return policy, pre
+
+
+def sample_error(policy, batch, noise) -> dict[str, float]:
+    z, z_mask = policy._encode(batch)
+    extras = policy._extras(batch)
+    return {
+        name: (head.sample(z, z_mask, extras, noise=noise) - batch["action"]).abs().mean().item()
+        for name, head in policy.heads.items()
+    }
+
+
+@pytest.mark.parametrize("heads", HEAD_SETS, ids="+".join)
+def test_heads_overfit_one_batch_and_flow_samples_approach_targets(tiny_vlm, heads):
+    policy, pre = build(tiny_vlm, heads, flow_noise_draws=8)
+    batch = pre(make_batch())
+    noise = torch.randn(2, 4, 7, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        error_before = sample_error(policy, batch, noise)
+    optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=2e-3)
+    history = []
+    for _ in range(500):
+        loss, info = policy.forward(batch)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        history.append(info)
+    for name in heads:
+        first = history[0][f"loss_{name}"]
+        last = sum(h[f"loss_{name}"] for h in history[-10:]) / 10  # flow losses are noisy per step
+        assert last < 0.1 * first, (name, first, last)
+    with torch.no_grad():
+        error_after = sample_error(policy, batch, noise)
+    for name in set(heads) & {"pi", "gr00t"}:
+        assert error_after[name] < 0.2 * error_before[name], (name, error_before[name], error_after[name])
+
+
+def count_backbone_calls(monkeypatch) -> list:
+    calls = []
+    original = backbone_module.QwenVLBackbone.forward
+    monkeypatch.setattr(
+        backbone_module.QwenVLBackbone, "forward", lambda self, *a: calls.append(1) or original(self, *a)
+    )
+    return calls
+
+
+def test_backbone_runs_once_per_step_and_once_per_chunk(tiny_vlm, monkeypatch):
+    policy, pre = build(tiny_vlm, ["oft", "pi", "gr00t"], flow_noise_draws=3, flow_steps=10)
+    batch = pre(make_batch())
+    calls = count_backbone_calls(monkeypatch)
+    loss, info = policy.forward(batch)
+    loss.backward()
+    assert len(calls) == 1
+    assert set(info) == {"loss_oft", "loss_pi", "loss_gr00t"}
+    for head in ("pi", "gr00t"):
+        policy.config.inference_head = head
+        calls.clear()
+        policy.predict_action_chunk(batch)
+        assert len(calls) == 1
+
+
+def test_total_loss_is_the_weighted_sum(tiny_vlm):
+    policy, pre = build(tiny_vlm, ["oft", "pi"], head_loss_weights={"pi": 0.5})
+    batch = pre(make_batch())
+    torch.manual_seed(3)
+    total, info = policy.forward(batch)
+    assert total.item() == pytest.approx(info["loss_oft"] + 0.5 * info["loss_pi"], rel=1e-6)
+
+
+@pytest.mark.parametrize("head", ["oft", "pi", "gr00t"])
+def test_each_head_alone_sends_gradient_into_the_backbone(tiny_vlm, head):
+    policy, pre = build(tiny_vlm, [head])
+    batch = pre(make_batch())
+    optimizer = torch.optim.SGD(policy.get_optim_params(), lr=0.1)
+    for _ in range(2):  # zero-initialised cross-attention outputs open up after one update
+        optimizer.zero_grad()
+        policy.forward(batch)[0].backward()
+        optimizer.step()
+    top_layer = policy.backbone.vlm.model.language_model.layers[-1]
+    grads = [p.grad for p in top_layer.parameters()]
+    assert all(g is not None for g in grads) and sum(g.abs().sum() for g in grads) > 0
+
+
+@pytest.mark.parametrize("head", ["pi", "gr00t"])
+def test_padded_latent_positions_do_not_change_flow_heads(tiny_vlm, head):
+    policy, _ = build(tiny_vlm, [head])
+    flow = policy.heads[head]
+    g = torch.Generator().manual_seed(0)
+    for param in flow.parameters():  # as after training: zero-initialised gates and outputs open
+        param.data = 0.1 * torch.randn(param.shape, generator=g)
+    z = torch.randn(2, 9, policy.backbone.hidden_size, generator=g)
+    z_mask = torch.ones(2, 9, dtype=torch.long)
+    z_mask[0, :4] = 0  # left padding of the shorter prompt
+    extras = {"state": torch.randn(2, 8, generator=g), "embodiment_id": None}
+    x_t, t = torch.randn(2, 4, 7, generator=g), torch.tensor([0.3, 0.7])
+    reference = flow.velocity(x_t, t, flow.context(z, z_mask, extras))
+    z_changed = z.clone()
+    z_changed[0, :4] = 1e3 * torch.randn(4, z.shape[-1], generator=g)
+    changed = flow.velocity(x_t, t, flow.context(z_changed, z_mask, extras))
+    assert torch.equal(reference, changed)
+    z_changed[0, 5] += 1.0  # a real token does matter
+    assert not torch.equal(reference, flow.velocity(x_t, t, flow.context(z_changed, z_mask, extras)))
+
+
+@pytest.mark.parametrize("heads", HEAD_SETS, ids="+".join)
+def test_save_load_round_trip_is_exact_for_every_head_set(tiny_vlm, heads, tmp_path):
+    policy, pre = build(tiny_vlm, heads)
+    policy.save_pretrained(tmp_path)
+    restored = VLActPolicy.from_pretrained(tmp_path)
+    for key, value in policy.state_dict().items():
+        assert torch.equal(value, restored.state_dict()[key]), key
+    policy.eval()
+    obs = pre(make_batch(with_action=False))
+    noise = torch.randn(2, 4, 7)
+    for head in heads:
+        policy.config.inference_head = restored.config.inference_head = head
+        assert torch.equal(policy.predict_action_chunk(obs, noise=noise), restored.predict_action_chunk(obs, noise=noise))
+
+
+def test_head_swap_keeps_the_backbone_and_reports_every_dropped_key(tiny_vlm, tmp_path):
+    pretrained, _ = build(tiny_vlm, ["oft", "pi", "gr00t"])
+    pretrained.save_pretrained(tmp_path)
+    config = make_config(tiny_vlm, heads=["pi"], reset_heads=True, vlm_config=pretrained.config.vlm_config,
+                         vlm_image_mean=[0.5] * 3, vlm_image_std=[0.5] * 3, **TINY_HEADS)
+    # A new robot: 14-dim actions instead of 7.
+    config.output_features["action"] = type(config.output_features["action"])(
+        config.output_features["action"].type, (14,)
+    )
+    torch.manual_seed(123)
+    tuned = VLActPolicy.from_pretrained(tmp_path, config=config)
+    torch.manual_seed(123)
+    fresh = VLActPolicy(make_config(tiny_vlm, heads=["pi"], **TINY_HEADS, output_features=config.output_features))
+
+    report = tuned.load_report
+    saved_head_keys = sorted(k for k in pretrained.state_dict() if k.startswith("heads."))
+    assert report["dropped"] == saved_head_keys
+    assert report["initialised"] == sorted(k for k in tuned.state_dict() if k.startswith("heads."))
+    for key, value in pretrained.state_dict().items():
+        if key.startswith("backbone."):
+            assert torch.equal(value, tuned.state_dict()[key]), key
+    for key, value in tuned.state_dict().items():
+        if key.startswith("heads."):
+            assert torch.equal(value, fresh.state_dict()[key]), key
+    assert tuned.heads["pi"].action_out.out_features == 14
+    assert tuned.config.reset_heads is False  # this run's own checkpoints reload their heads
+
+
+def test_loading_a_head_of_another_shape_suggests_reset_heads(tiny_vlm, tmp_path):
+    pretrained, _ = build(tiny_vlm, ["oft"])
+    pretrained.save_pretrained(tmp_path)
+    config = make_config(tiny_vlm, vlm_config=pretrained.config.vlm_config,
+                         vlm_image_mean=[0.5] * 3, vlm_image_std=[0.5] * 3, **TINY_HEADS)
+    config.output_features["action"] = type(config.output_features["action"])(
+        config.output_features["action"].type, (14,)
+    )
+    with pytest.raises(RuntimeError, match=r"--policy.reset_heads=true.*heads\.oft\.mlp\.6\.weight: checkpoint \(7, 64\), policy \(14, 64\)"):
+        VLActPolicy.from_pretrained(tmp_path, config=config)
+
+
+def test_head_config_errors(tiny_vlm):
+    with pytest.raises(ValueError, match=r"--policy.heads: expected a non-empty subset .* found \['oft', 'fast'\]"):
+        make_config(tiny_vlm, heads=["oft", "fast"])
+    with pytest.raises(ValueError, match=r"--policy.inference_head: expected one of \['oft'\], found 'pi'"):
+        make_config(tiny_vlm, inference_head="pi")
+    with pytest.raises(ValueError, match=r"--policy.head_loss_weights: expected keys among heads"):
+        make_config(tiny_vlm, head_loss_weights={"gr00t": 1.0})
