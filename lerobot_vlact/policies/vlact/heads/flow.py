@@ -38,7 +38,8 @@ class FlowHead(ActionHead):
         self.noise_draws = noise_draws
         self.steps = steps
         self.time_scale = time_scale
-        self.time_dist = torch.distributions.Beta(torch.tensor(beta_alpha), torch.tensor(beta_beta))
+        self.beta_alpha = beta_alpha
+        self.beta_beta = beta_beta
 
     @abstractmethod
     def context(self, z: Tensor, z_mask: Tensor, extras: dict) -> dict:
@@ -49,7 +50,9 @@ class FlowHead(ActionHead):
         """(B, chunk, action_dim) noisy actions and (B,) times -> (B, chunk, action_dim) velocity."""
 
     def sample_time(self, n: int, device) -> Tensor:
-        return self.time_scale * (1.0 - self.time_dist.sample((n,)).to(device))
+        alpha = torch.full((n,), self.beta_alpha, device=device)
+        s = torch.distributions.Beta(alpha, torch.full_like(alpha, self.beta_beta)).sample()
+        return self.time_scale * (1.0 - s)
 
     def loss(self, z: Tensor, z_mask: Tensor, actions: Tensor, valid: Tensor, extras: dict) -> Tensor:
         context = repeat_batch(self.context(z, z_mask, extras), self.noise_draws)

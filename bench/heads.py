@@ -1,0 +1,130 @@
+"""Cost of multi-head co-supervision: training step per head set, inference latency per head.
+
+Side by side in one process on one backbone size, reported as ratios to the OFT-only figure.
+CPU proxy: the "mid" backbone (27M) with heads sized so that each head's parameter count
+relative to the backbone matches the paper's 4B configuration (printed for both, the 4B one
+counted on the meta device). `--size 4b` (GPU only) uses Qwen3-VL-4B's dimensions and the
+paper's head sizes.
+
+    .venv/bin/python bench/heads.py                  # CPU proxy
+    .venv/bin/python bench/heads.py --size 4b        # on a GPU
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+
+import torch
+from lerobot.configs.types import FeatureType, PolicyFeature
+
+from lerobot_vlact import VLActConfig, VLActPolicy, make_vlact_pre_post_processors
+from lerobot_vlact.policies.vlact.heads import HEAD_BUILDERS
+from lerobot_vlact.tools.tiny_backbone import make_config, make_tiny_backbone, make_tokenizer
+
+CAMS = ("observation.images.image", "observation.images.image2")
+PAPER_HEADS = dict(oft_hidden_dim=5120, pi_width=1024, pi_depth=28, pi_heads=16, pi_mlp_dim=3072,
+                   gr00t_width=768, gr00t_depth=16, gr00t_heads=12)
+PROXY_HEADS = dict(oft_hidden_dim=384, pi_width=256, pi_depth=3, pi_heads=4, pi_mlp_dim=768,
+                   gr00t_width=128, gr00t_depth=4, gr00t_heads=4)
+HEAD_SETS = (["oft"], ["pi"], ["gr00t"], ["oft", "pi", "gr00t"])
+
+
+def policy_config(vlm: str, heads: list[str], head_dims: dict, device: str, dtype: str, **extra) -> VLActConfig:
+    return VLActConfig(
+        vlm_name_or_path=vlm, device=device, dtype=dtype, heads=heads, embodiment="franka",
+        chunk_size=50, n_action_steps=50, **head_dims, **extra,
+        input_features={**{c: PolicyFeature(FeatureType.VISUAL, (3, 224, 224)) for c in CAMS},
+                        "observation.state": PolicyFeature(FeatureType.STATE, (8,))},
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (7,))},
+    )
+
+
+def param_ratios(size: str, head_dims: dict) -> dict[str, float]:
+    """Parameters of each head / parameters of the backbone, built on the meta device."""
+    with torch.device("meta"):
+        from transformers import Qwen3VLForConditionalGeneration
+
+        vlm = Qwen3VLForConditionalGeneration._from_config(make_config(make_tokenizer(), size))
+        backbone = sum(p.numel() for p in vlm.parameters())
+        hidden = vlm.config.text_config.hidden_size
+        config = policy_config("unused", ["oft"], head_dims, "cpu", "float32")
+        return {name: sum(p.numel() for p in build(config, hidden, 8).parameters()) / backbone
+                for name, build in HEAD_BUILDERS.items()}
+
+
+def timed(fn, repeats: int, device: str) -> float:
+    fn()  # warm-up
+    samples = []
+    for _ in range(repeats):
+        if device == "cuda":
+            torch.cuda.synchronize()
+        start = time.perf_counter()
+        fn()
+        if device == "cuda":
+            torch.cuda.synchronize()
+        samples.append(time.perf_counter() - start)
+    return statistics.median(samples)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--size", default="mid", choices=["mid", "4b"])
+    parser.add_argument("--batch-size", type=int, default=4)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--dtype", default=None, help="default: bfloat16 on GPU, float32 on CPU")
+    args = parser.parse_args()
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    dtype = args.dtype or ("bfloat16" if device == "cuda" else "float32")
+    head_dims = PAPER_HEADS if args.size == "4b" else PROXY_HEADS
+    print(f"device={device} dtype={dtype} size={args.size} batch={args.batch_size} chunk=50 "
+          f"threads={torch.get_num_threads()}")
+    print("head/backbone params, paper 4B:", {k: round(v, 4) for k, v in param_ratios("4b", PAPER_HEADS).items()})
+    print(f"head/backbone params, {args.size}:", {k: round(v, 4) for k, v in param_ratios(args.size, head_dims).items()})
+
+    with tempfile.TemporaryDirectory() as tmp:
+        vlm = str(make_tiny_backbone(tmp, size=args.size))
+        batch = {c: torch.rand(args.batch_size, 3, 224, 224) for c in CAMS}
+        batch.update(action=torch.randn(args.batch_size, 50, 7), task=["pick up the black bowl"] * args.batch_size,
+                     action_is_pad=torch.zeros(args.batch_size, 50, dtype=torch.bool))
+        batch["observation.state"] = torch.randn(args.batch_size, 8)
+        stats = {k: {"mean": torch.zeros(d), "std": torch.ones(d)} for k, d in (("action", 7), ("observation.state", 8))}
+        autocast = torch.autocast(device, dtype=getattr(torch, dtype), enabled=dtype != "float32")
+        train, infer = {}, {}
+        for heads in HEAD_SETS:
+            torch.manual_seed(0)
+            config = policy_config(vlm, heads, head_dims, device, dtype)
+            policy = VLActPolicy(config).to(device)
+            pre, _ = make_vlact_pre_post_processors(config, stats)
+            inputs = pre(dict(batch))
+            optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1e-5)
+
+            def step():
+                with autocast:
+                    loss, _ = policy.forward(inputs)
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+
+            train["+".join(heads)] = timed(step, args.repeats, device)
+            if len(heads) == 1:
+                policy.eval()
+                for steps in (4, 10) if heads[0] != "oft" else (None,):
+                    if steps:
+                        policy.heads[heads[0]].steps = steps
+                    key = heads[0] + (f"@{steps}" if steps else "")
+                    infer[key] = timed(lambda: policy.predict_action_chunk(inputs), args.repeats, device)
+            del policy, optimizer
+    base_train, base_infer = train["oft"], infer["oft"]
+    print("training step (s, ratio to oft):")
+    for key, value in train.items():
+        print(f"  {key:16s} {value:8.4f}  x{value / base_train:.3f}")
+    print("predict_action_chunk (s, ratio to oft):")
+    for key, value in infer.items():
+        print(f"  {key:16s} {value:8.4f}  x{value / base_infer:.3f}")
+
+
+if __name__ == "__main__":
+    main()
