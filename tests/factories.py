@@ -57,3 +57,8 @@ TINY_HEADS = dict(
     pi_width=32, pi_depth=2, pi_heads=4, pi_mlp_dim=64,
     gr00t_width=32, gr00t_depth=2, gr00t_heads=4,
 )
+
+
+def adamw(policy, lr: float) -> torch.optim.AdamW:
+    """AdamW over the policy's trainable parameters at one learning rate (tests fit a batch fast)."""
+    return torch.optim.AdamW([p for group in policy.get_optim_params() for p in group["params"]], lr=lr)

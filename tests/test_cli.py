@@ -81,15 +81,18 @@ def test_resume_restores_step_and_optimizer_state(trained, tiny_vlm):
     saved = load_file(str(checkpoint / "training_state" / "optimizer_state.safetensors"))
     policy = VLActPolicy.from_pretrained(checkpoint / "pretrained_model")
     optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1.0, betas=(0.9, 0.95))
-    optimizer.param_groups[0]["initial_lr"] = 1.0  # written by the scheduler in a real run
+    for group in optimizer.param_groups:
+        group["initial_lr"] = 1.0  # written by the scheduler in a real run
     optimizer = load_optimizer_state(optimizer, checkpoint / "training_state")
-    params = policy.get_optim_params()
+    params = [p for group in policy.get_optim_params() for p in group["params"]]
     for index, param in enumerate(params):
         state = optimizer.state[param]
         assert state["exp_avg"].shape == param.shape  # each saved moment lands on its own parameter
         assert torch.equal(state["exp_avg"], saved[f"state/{index}/exp_avg"])
         assert torch.equal(state["exp_avg_sq"], saved[f"state/{index}/exp_avg_sq"])
-    assert optimizer.param_groups[0]["lr"] != 1.0  # the saved schedule's lr replaced ours
+    saved_groups = json.loads((checkpoint / "training_state" / "optimizer_param_groups.json").read_text())
+    assert [g["lr"] for g in optimizer.param_groups] == [g["lr"] for g in saved_groups]
+    assert [g["initial_lr"] for g in optimizer.param_groups] == [1e-5, 1e-4]  # backbone, heads
 
     config = checkpoint / "pretrained_model" / "train_config.json"
     log = run([str(BIN / "lerobot-train"), "--resume=true", f"--config_path={config}", "--steps=4", "--save_freq=4"])

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from factories import TINY_HEADS, make_batch, make_config, make_stats
+from factories import TINY_HEADS, adamw, make_batch, make_config, make_stats
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.policies.vlact import backbone as backbone_module
@@ -36,7 +36,7 @@ def test_heads_overfit_one_batch_and_flow_samples_approach_targets(tiny_vlm, hea
     noise = torch.randn(2, 4, 7, generator=torch.Generator().manual_seed(1))
     with torch.no_grad():
         error_before = sample_error(policy, batch, noise)
-    optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=2e-3)
+    optimizer = adamw(policy, 2e-3)
     history = []
     for _ in range(500):
         loss, info = policy.forward(batch)

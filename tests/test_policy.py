@@ -12,7 +12,7 @@ from transformers import Qwen3VLForConditionalGeneration
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.policies.vlact import backbone as backbone_module
 
-from factories import CHUNK, make_batch, make_config, make_stats
+from factories import CHUNK, adamw, make_batch, make_config, make_stats
 
 
 @pytest.fixture()
@@ -27,7 +27,7 @@ def policy_and_processors(tiny_vlm):
 def test_oft_overfits_one_batch(policy_and_processors):
     policy, pre, _ = policy_and_processors
     batch = pre(make_batch())
-    optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1e-3)
+    optimizer = adamw(policy, 1e-3)
     first = None
     for _ in range(300):
         loss, info = policy.forward(batch)

@@ -139,22 +139,32 @@ class QwenVLBackbone(nn.Module):
             mask[i, length - len(row) :] = 1
         return input_ids.to(device), mask.to(device)
 
+    def run(self, input_ids: Tensor, mask: Tensor, images: Tensor | None) -> Tensor:
+        """Last hidden states (B, L, D) of the inner model; images (N, 3, H, W) in [0, 1] fill the
+        <|image_pad|> runs in order of appearance (None for text-only)."""
+        kwargs = {}
+        if images is not None and images.shape[0] > 0:
+            normalised = (images - self.pixel_mean) / self.pixel_std
+            pixel_values, grid_thw = images_to_patches(
+                normalised, self.patch_size, self.temporal_patch_size, self.merge_size
+            )
+            mm_token_type_ids = (input_ids == self.vlm.config.image_token_id).to(torch.int32)
+            kwargs = dict(
+                pixel_values=pixel_values.to(self.vlm.dtype), image_grid_thw=grid_thw, mm_token_type_ids=mm_token_type_ids
+            )
+        out = self.vlm.model(input_ids=input_ids, attention_mask=mask, use_cache=False, **kwargs)
+        return out.last_hidden_state
+
     def forward(self, images: list[Tensor], prompts: list[str], n_queries: int) -> tuple[Tensor, Tensor]:
-        device = images[0].device
-        input_ids, mask = self.tokenize(prompts, len(images), n_queries, device)
+        input_ids, mask = self.tokenize(prompts, len(images), n_queries, images[0].device)
         # (B, cams, 3, H, W) -> one image per (sample, camera), in prompt order.
         stacked = torch.stack(images, dim=1).flatten(0, 1)
-        stacked = (stacked - self.pixel_mean) / self.pixel_std
-        pixel_values, grid_thw = images_to_patches(
-            stacked, self.patch_size, self.temporal_patch_size, self.merge_size
-        )
-        mm_token_type_ids = (input_ids == self.vlm.config.image_token_id).to(torch.int32)
-        out = self.vlm.model(
-            input_ids=input_ids,
-            attention_mask=mask,
-            pixel_values=pixel_values.to(self.vlm.dtype),
-            image_grid_thw=grid_thw,
-            mm_token_type_ids=mm_token_type_ids,
-            use_cache=False,
-        )
-        return out.last_hidden_state, mask
+        return self.run(input_ids, mask, stacked), mask
+
+    def caption_loss(self, input_ids: Tensor, mask: Tensor, labels: Tensor, images: Tensor | None) -> Tensor:
+        """The VLM's own next-token cross-entropy; `lm_head` runs only at supervised positions."""
+        hidden = self.run(input_ids, mask, images)
+        targets = labels[:, 1:]
+        supervised = targets != -100
+        logits = self.vlm.lm_head(hidden[:, :-1][supervised])
+        return torch.nn.functional.cross_entropy(logits.float(), targets[supervised])

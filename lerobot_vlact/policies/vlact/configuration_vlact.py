@@ -33,6 +33,13 @@ class VLActConfig(PreTrainedConfig):
             the autocast of `predict_action_chunk`). Parameters stay float32.
         attn_implementation: attention kernel of the backbone (None = transformers' default).
         gradient_checkpointing: recompute backbone activations in backward to save memory.
+        freeze_vision_encoder: freeze the vision tower (pre-training recipe: true).
+        freeze_llm_layers: freeze the token embeddings and this many lower LLM layers: a
+            fraction in [0, 1) of the layers (pre-training recipe: 0.5, layers 0-17 of 36) or
+            a whole count. Fine-tuning unfreezes everything (0).
+        freeze_embeddings: with freeze_llm_layers > 0, freeze the token embeddings too (tied to
+            lm_head in Qwen3-VL-2B/4B). False trains them, at the cost of keeping the frozen
+            layers' activations for the backward pass into the embeddings.
         image_size: every camera image is resized to (height, width) before the backbone
             (the paper: 224 x 224).
         embodiment: robot name written into the prompt; None takes the dataset's `robot_type`.
@@ -55,7 +62,18 @@ class VLActConfig(PreTrainedConfig):
         flow_noise_draws: noise draws per sample per training step (R), reusing one backbone pass.
         flow_steps: Euler integration steps at inference.
         flow_beta_alpha, flow_beta_beta, flow_time_scale: t = scale * (1 - s), s ~ Beta(alpha, beta).
-        optimizer_*, scheduler_*: AdamW and cosine-with-warmup presets (the paper's recipe).
+        caption_data: image-caption (or other VLM) data co-trained at every step with the VLM's
+            own cross-entropy on assistant tokens: LLaVA-style .json/.jsonl, a `datasets` folder
+            or parquet (see `lerobot_vlact/data/caption_records.py`). None: no caption stream.
+        caption_image_root: folder the LLaVA image paths are relative to (default: the file's).
+        caption_loss_weight: w in L = L_action + w * L_caption (paper 0.5; authors' run 0.2).
+        caption_batch_size, caption_num_workers: the stream's per-rank batch and loader workers.
+        caption_max_length: longest caption sample in tokens (longer ones are an error).
+        caption_prompt: user turn for datasets that only have a caption column.
+        optimizer_lr: learning rate of the heads (the paper: 1e-4).
+        optimizer_lr_backbone: learning rate of the trainable backbone (the paper: 1e-5).
+        optimizer_*, scheduler_*: AdamW and cosine-with-warmup presets (the paper's recipe); the
+            schedule scales both groups alike.
     """
 
     # Backbone.
@@ -67,6 +85,9 @@ class VLActConfig(PreTrainedConfig):
     dtype: str = "bfloat16"
     attn_implementation: str | None = None
     gradient_checkpointing: bool = False
+    freeze_vision_encoder: bool = False
+    freeze_llm_layers: float = 0.0
+    freeze_embeddings: bool = True
 
     # Inputs.
     image_size: tuple[int, int] = (224, 224)
@@ -107,8 +128,18 @@ class VLActConfig(PreTrainedConfig):
         }
     )
 
+    # Caption co-training.
+    caption_data: str | None = None
+    caption_image_root: str | None = None
+    caption_loss_weight: float = 0.5
+    caption_batch_size: int = 4
+    caption_num_workers: int = 2
+    caption_max_length: int = 1024
+    caption_prompt: str = "Describe the image."
+
     # Optimizer and schedule.
     optimizer_lr: float = 1e-4
+    optimizer_lr_backbone: float = 1e-5
     optimizer_betas: tuple[float, float] = (0.9, 0.95)
     optimizer_eps: float = 1e-8
     optimizer_weight_decay: float = 0.0
@@ -136,6 +167,11 @@ class VLActConfig(PreTrainedConfig):
                 f"found {self.n_action_steps}"
             )
         self._check_heads()
+        if self.caption_loss_weight < 0 or self.caption_batch_size < 1:
+            raise ValueError(
+                "--policy.caption_loss_weight / --policy.caption_batch_size: expected >= 0 / >= 1, "
+                f"found {self.caption_loss_weight} / {self.caption_batch_size}"
+            )
         self.image_size = tuple(self.image_size)
         if len(self.image_size) != 2 or min(self.image_size) < 32 or any(s % 32 for s in self.image_size):
             raise ValueError(

@@ -18,10 +18,12 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from lerobot.utils.device_utils import resolve_safetensors_device
 from torch import Tensor, nn
 
+from lerobot_vlact.data.caption_stream import CaptionStream, build_caption_stream
 from lerobot_vlact.processors.prompt import PROMPT_KEY
 
 from .backbone import QwenVLBackbone
 from .configuration_vlact import VLActConfig
+from .freezing import freeze_backbone
 from .heads import HEAD_BUILDERS
 from .weights_loading import load_policy_weights
 
@@ -37,6 +39,9 @@ class VLActPolicy(PreTrainedPolicy):
         config.validate_features()
         config.fill_embodiment(dataset_meta)
         self.backbone = QwenVLBackbone(config)
+        self.frozen_modules = freeze_backbone(
+            self.backbone.vlm, config.freeze_vision_encoder, config.freeze_llm_layers, config.freeze_embeddings
+        )
         state = config.input_features.get(OBS_STATE)
         state_dim = state.shape[0] if state is not None else 0
         self.heads = nn.ModuleDict(
@@ -44,6 +49,7 @@ class VLActPolicy(PreTrainedPolicy):
         )
         # Action-query tokens are in the prompt whenever a head reads them, for every head alike.
         self.n_queries = max(head.n_queries for head in self.heads.values())
+        self._caption_stream: CaptionStream | None = None
         self.reset()
 
     # ---- loading -------------------------------------------------------------------------
@@ -67,8 +73,20 @@ class VLActPolicy(PreTrainedPolicy):
         return model
 
     # ---- training ------------------------------------------------------------------------
-    def get_optim_params(self) -> list[torch.nn.Parameter]:
-        return [p for p in self.parameters() if p.requires_grad]
+    def get_optim_params(self) -> list[dict]:
+        """Parameter groups: the trainable backbone at `optimizer_lr_backbone`, the heads at
+        `optimizer_lr`. Frozen parameters are in neither."""
+        backbone = [p for p in self.backbone.parameters() if p.requires_grad]
+        heads = [p for p in self.heads.parameters() if p.requires_grad]
+        groups = [{"params": backbone, "lr": self.config.optimizer_lr_backbone}] if backbone else []
+        return groups + [{"params": heads, "lr": self.config.optimizer_lr}]
+
+    def train(self, mode: bool = True) -> VLActPolicy:
+        """Frozen modules stay in eval mode (no dropout) whatever LeRobot asks."""
+        super().train(mode)
+        for module in self.frozen_modules:
+            module.eval()
+        return self
 
     def reset(self) -> None:
         self._action_queue: deque[Tensor] = deque(maxlen=self.config.n_action_steps)
@@ -98,7 +116,20 @@ class VLActPolicy(PreTrainedPolicy):
             head_loss = head.loss(z, z_mask, actions.float(), valid, extras)
             total = total + self.config.head_weight(name) * head_loss
             info[f"loss_{name}"] = head_loss.item()
+        if self.training and self.config.caption_data and self.config.caption_loss_weight > 0:
+            caption_loss = self._caption_loss(actions.device)
+            total = total + self.config.caption_loss_weight * caption_loss
+            info["loss_caption"] = caption_loss.item()
         return total, info
+
+    def _caption_loss(self, device: torch.device) -> Tensor:
+        """The VLM's cross-entropy on this step's caption batch (the stream starts on first use)."""
+        if self._caption_stream is None:
+            self._caption_stream = build_caption_stream(
+                self.config, self.backbone.tokenizer, self.backbone.n_image_tokens, device
+            )
+        batch = self._caption_stream.next()
+        return self.backbone.caption_loss(batch["input_ids"], batch["attention_mask"], batch["labels"], batch["images"])
 
     # ---- inference -----------------------------------------------------------------------
     def _autocast(self, device: torch.device):

@@ -1,0 +1,84 @@
+"""Two processes on CPU (gloo): the whole pre-training recipe under stock `accelerate launch`."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+from pathlib import Path
+
+import pytest
+import torch
+import torch.distributed as dist
+import torch.multiprocessing as mp
+from factories import make_config
+from test_cli import BIN, ENV, train_args
+from test_pretraining import write_llava
+
+HEADS = ["--policy.heads=[oft,pi,gr00t]", "--policy.pi_width=32", "--policy.pi_depth=2", "--policy.pi_heads=4",
+         "--policy.pi_mlp_dim=64", "--policy.gr00t_width=32", "--policy.gr00t_depth=2", "--policy.gr00t_heads=4"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_accelerate_launch_two_processes_with_freezing_captions_and_three_heads(tiny_vlm, libero_demo, tmp_path):
+    captions = write_llava(tmp_path)
+    out = tmp_path / "ddp"
+    cmd = [str(BIN / "accelerate"), "launch", "--multi_gpu", "--num_processes", "2", "--num_machines", "1",
+           "--mixed_precision", "no", "--dynamo_backend", "no", "--main_process_port", str(free_port()),
+           *train_args(tiny_vlm, libero_demo, out, steps=3), *HEADS,
+           "--policy.freeze_vision_encoder=true", "--policy.freeze_llm_layers=0.5",
+           f"--policy.caption_data={captions}", "--policy.caption_batch_size=2", "--policy.caption_num_workers=1"]
+    result = subprocess.run(cmd, env=ENV, capture_output=True, text=True, timeout=600)
+    log = result.stdout + result.stderr
+    assert result.returncode == 0, log[-5000:]
+    assert "smpl:12" in log  # 3 steps x batch 2 x 2 processes
+    assert "loss_caption" in log and "loss_gr00t" in log
+    assert (out / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
+
+
+def draw_captions(rank: int, world_size: int, port: int, vlm: str, captions: str, queue) -> None:
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    dist.init_process_group("gloo", rank=rank, world_size=world_size)
+    try:
+        from lerobot_vlact import VLActPolicy
+        from lerobot_vlact.data.caption_stream import build_caption_stream
+
+        torch.manual_seed(1000)  # lerobot-train seeds every rank alike
+        policy = VLActPolicy(make_config(vlm, caption_data=captions, caption_batch_size=2, caption_num_workers=0))
+        stream = build_caption_stream(policy.config, policy.backbone.tokenizer, policy.backbone.n_image_tokens,
+                                      torch.device("cpu"))
+        queue.put((rank, [stream.next()["index"].tolist() for _ in range(2)]))
+    finally:
+        dist.destroy_process_group()
+
+
+def test_ranks_draw_different_caption_samples(tiny_vlm, tmp_path):
+    captions = write_llava(tmp_path, n=8)
+    context = mp.get_context("spawn")
+    queue = context.Queue()
+    port = free_port()
+    procs = [context.Process(target=draw_captions, args=(r, 2, port, tiny_vlm, captions, queue)) for r in (0, 1)]
+    for p in procs:
+        p.start()
+    drawn = dict(queue.get(timeout=300) for _ in procs)
+    for p in procs:
+        p.join(timeout=60)
+        assert p.exitcode == 0
+    rank0 = {i for batch in drawn[0] for i in batch}
+    rank1 = {i for batch in drawn[1] for i in batch}
+    assert len(rank0) == len(rank1) == 4 and not rank0 & rank1
+
+
+@pytest.fixture(scope="module")
+def libero_demo(tmp_path_factory) -> Path:
+    from test_cli import SIZE, run
+
+    root = tmp_path_factory.mktemp("data") / "libero_demo"
+    run([str(BIN / "vlact-record-libero-demo"), str(root), "--episodes", "1", "--max-steps", "10",
+         "--height", str(SIZE), "--width", str(SIZE)])
+    return root
