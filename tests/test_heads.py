@@ -183,3 +183,22 @@ def test_head_config_errors(tiny_vlm):
         make_config(tiny_vlm, inference_head="pi")
     with pytest.raises(ValueError, match=r"--policy.head_loss_weights: expected keys among heads"):
         make_config(tiny_vlm, head_loss_weights={"gr00t": 1.0})
+
+
+def test_gr00t_embodiment_projections_route_per_sample_and_skip_absent_ones(tiny_vlm):
+    policy, pre = build(tiny_vlm, ["gr00t"], gr00t_num_embodiments=3)
+    batch = pre(make_batch())
+    batch["vlact_embodiment_id"] = torch.tensor([0, 2])
+    loss, _ = policy.forward(batch)
+    loss.backward()
+    head = policy.heads["gr00t"]
+    for index in (0, 2):
+        assert head.action_in[index].weight.grad.abs().sum() > 0
+    assert head.action_in[1].weight.grad is None and head.action_out[1].weight.grad is None
+    z, z_mask = policy._encode(batch)
+    noise = torch.randn(2, 4, 7)
+    routed = head.sample(z, z_mask, policy._extras(batch), noise=noise)
+    batch["vlact_embodiment_id"] = torch.tensor([0, 0])
+    same_first = head.sample(z, z_mask, policy._extras(batch), noise=noise)
+    torch.testing.assert_close(routed[0], same_first[0], atol=1e-5, rtol=0)  # row 0 kept its projection
+    assert (routed[1] - same_first[1]).abs().max() > 1e-3  # row 1 switched projections
