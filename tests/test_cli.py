@@ -159,3 +159,19 @@ def test_fine_tune_with_a_fresh_head(trained_three_heads, libero_demo, tmp_path)
     tuned = VLActPolicy.from_pretrained(tuned_dir)  # strict: its own pi head, no reset again
     assert list(tuned.heads) == ["pi"]
     assert json.loads((tuned_dir / "config.json").read_text())["reset_heads"] is False
+
+
+def test_layout_fine_tune_and_eval_emit_native_actions(tiny_vlm, libero_demo, tmp_path):
+    out = tmp_path / "layout"
+    run(train_args(tiny_vlm, libero_demo, out, steps=2) + ["--policy.action_layout=true", "--policy.embodiment=franka"])
+    model_dir = out / "checkpoints" / "last" / "pretrained_model"
+    post = json.loads((model_dir / "policy_postprocessor.json").read_text())["steps"]
+    assert post[0]["registry_name"] == "vlact_layout_to_native_processor"
+    eval_dir = tmp_path / "eval"
+    run([str(BIN / "lerobot-eval"), f"--policy.path={model_dir}", "--policy.device=cpu",
+         "--env.type=libero", "--env.task=libero_object", "--env.task_ids=[0]",
+         f"--env.observation_height={SIZE}", f"--env.observation_width={SIZE}", "--env.episode_length=8",
+         "--eval.n_episodes=1", "--eval.batch_size=1", f"--output_dir={eval_dir}"])
+    assert json.loads((eval_dir / "eval_info.json").read_text())["overall"]["n_episodes"] == 1
+    policy = VLActPolicy.from_pretrained(model_dir)
+    assert policy.heads["oft"].mlp[-1].out_features == 20  # predicts the layout; the env got 7 dims

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import FeatureType, NormalizationMode
@@ -10,7 +12,11 @@ from lerobot.optim.optimizers import AdamWConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 from lerobot.utils.constants import ACTION
 
+from lerobot_vlact.embodiments import LAYOUT_DIM
+
 DEFAULT_VLM = "Qwen/Qwen3-VL-4B-Instruct"
+MIXTURE_FILE = "vlact_mixture.json"  # written by vlact-build-mixture next to LeRobot's info.json
+MIXTURE_OBS_PREFIX = "observation.vlact_"
 DTYPES = ("float32", "bfloat16", "float16")
 ATTN_IMPLEMENTATIONS = (None, "eager", "sdpa", "flash_attention_2")
 
@@ -43,6 +49,17 @@ class VLActConfig(PreTrainedConfig):
         image_size: every camera image is resized to (height, width) before the backbone
             (the paper: 224 x 224).
         embodiment: robot name written into the prompt; None takes the dataset's `robot_type`.
+            With `action_layout`, the embodiment (built-in name or YAML/JSON file, see
+            lerobot_vlact/embodiments) whose native actions map into the 20-dim layout.
+        action_layout: predict in the paper's 20-dim partially unified layout (native actions are
+            mapped in for training and back for the environment). Mixture datasets from
+            `vlact-build-mixture` always use it.
+        mixture_embodiments: the embodiment table of a mixture dataset (filled from its
+            meta/vlact_mixture.json; leave unset).
+        embodiment_loss_weights: per-embodiment loss weight by name (authors: single-arm 8, dual-arm 1).
+        wrap_loss: wrap-aware loss on absolute-joint dims (false for the ablation).
+        wrap_loss_weight, wrap_blend, wrap_min_t: weight of the term, blend * |wrapped| +
+            (1 - blend) * |raw|, and the flow time from which flow heads get it (0.5, 0.5, 0.2).
         chunk_size: number of future actions predicted per chunk (the paper pre-trains with 50).
         n_action_steps: actions executed from each chunk before predicting the next one.
         heads: action heads trained on the one backbone pass (any non-empty subset of
@@ -92,6 +109,13 @@ class VLActConfig(PreTrainedConfig):
     # Inputs.
     image_size: tuple[int, int] = (224, 224)
     embodiment: str | None = None
+    action_layout: bool = False
+    mixture_embodiments: list[dict] | None = None
+    embodiment_loss_weights: dict[str, float] = field(default_factory=dict)
+    wrap_loss: bool = True
+    wrap_loss_weight: float = 0.5
+    wrap_blend: float = 0.5
+    wrap_min_t: float = 0.2
 
     # Action chunking.
     n_obs_steps: int = 1
@@ -167,6 +191,9 @@ class VLActConfig(PreTrainedConfig):
                 f"found {self.n_action_steps}"
             )
         self._check_heads()
+        if self.uses_layout and self.normalization_mapping.get("ACTION") is NormalizationMode.MEAN_STD:
+            # The layout steps scale actions per embodiment; absolute joints must stay in radians.
+            self.normalization_mapping = {**self.normalization_mapping, "ACTION": NormalizationMode.IDENTITY}
         if self.caption_loss_weight < 0 or self.caption_batch_size < 1:
             raise ValueError(
                 "--policy.caption_loss_weight / --policy.caption_batch_size: expected >= 0 / >= 1, "
@@ -212,15 +239,27 @@ class VLActConfig(PreTrainedConfig):
             )
         if ACTION not in self.output_features:
             raise ValueError(f"VLAct needs an output feature '{ACTION}', found {sorted(self.output_features)}")
+        for key in [k for k in self.input_features if k.startswith(MIXTURE_OBS_PREFIX)]:
+            del self.input_features[key]  # per-frame mixture metadata, consumed by the mixture step
         for key, feature in self.image_features.items():
             if len(feature.shape) != 3 or feature.shape[0] != 3:
                 raise ValueError(f"{key}: expected an RGB image feature of shape (3, H, W), found {feature.shape}")
 
     def fill_embodiment(self, dataset_meta) -> None:
-        """Unset `embodiment` takes the dataset's `robot_type` (LeRobot passes the metadata to the policy)."""
+        """Unset `embodiment` takes the dataset's `robot_type`; a mixture dataset's embodiment table
+        comes from its meta/vlact_mixture.json (LeRobot passes the metadata to the policy)."""
         robot_type = getattr(dataset_meta, "robot_type", None)
         if self.embodiment is None and robot_type:
             self.embodiment = str(robot_type)
+        root = getattr(dataset_meta, "root", None)
+        mixture = Path(root) / "meta" / MIXTURE_FILE if root is not None else None
+        if mixture is not None and mixture.is_file() and self.mixture_embodiments is None:
+            self.mixture_embodiments = json.loads(mixture.read_text())["embodiments"]
+            self.normalization_mapping = {**self.normalization_mapping, "ACTION": NormalizationMode.IDENTITY}
+
+    @property
+    def uses_layout(self) -> bool:
+        return self.action_layout or bool(self.mixture_embodiments)
 
     @property
     def camera_keys(self) -> list[str]:
@@ -229,7 +268,8 @@ class VLActConfig(PreTrainedConfig):
 
     @property
     def action_dim(self) -> int:
-        return self.output_features[ACTION].shape[0]
+        """What the heads predict: 20 layout slots, or the native action dims."""
+        return LAYOUT_DIM if self.uses_layout else self.output_features[ACTION].shape[0]
 
     def get_optimizer_preset(self) -> AdamWConfig:
         return AdamWConfig(

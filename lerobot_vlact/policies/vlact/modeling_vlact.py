@@ -99,16 +99,37 @@ class VLActPolicy(PreTrainedPolicy):
         return self.backbone(images, list(batch[PROMPT_KEY]), self.n_queries)
 
     def _extras(self, batch: dict) -> dict:
-        return {"state": batch.get(OBS_STATE), "embodiment_id": batch.get("vlact_embodiment_id")}
+        return {
+            "state": batch.get(OBS_STATE),
+            "embodiment_id": batch.get("vlact_embodiment_id"),
+            "periodic": batch.get("vlact_periodic_mask") if self.config.wrap_loss else None,
+        }
+
+    def _target_weights(self, batch: dict, actions: Tensor) -> Tensor:
+        """(B, T, D) float: 0 on padded steps, inactive slots and cleaned steps; else the
+        sample's mixture weight times its embodiment's loss weight."""
+        valid = torch.ones_like(actions)
+        if f"{ACTION}_is_pad" in batch:
+            valid = valid * (~batch[f"{ACTION}_is_pad"]).unsqueeze(-1)
+        if "vlact_dim_mask" in batch:
+            valid = valid * batch["vlact_dim_mask"][:, None, :]
+        if "vlact_step_mask" in batch:
+            valid = valid * batch["vlact_step_mask"]
+        weights = torch.ones(actions.shape[0], device=actions.device)
+        if "vlact_sample_weight" in batch:
+            weights = weights * batch["vlact_sample_weight"].to(actions.device)
+        if self.config.embodiment_loss_weights and "vlact_embodiment_id" in batch:
+            names = [e["name"] for e in self.config.mixture_embodiments or []] or [self.config.embodiment]
+            table = torch.tensor([self.config.embodiment_loss_weights.get(n, 1.0) for n in names], device=actions.device)
+            weights = weights * table[batch["vlact_embodiment_id"].to(actions.device)]
+        return valid * weights[:, None, None]
 
     def forward(self, batch: dict) -> tuple[Tensor, dict]:
         actions = batch[ACTION]
         expected = (self.config.chunk_size, self.config.action_dim)
         if actions.ndim != 3 or tuple(actions.shape[1:]) != expected:
             raise ValueError(f"'{ACTION}': expected (B, {expected[0]}, {expected[1]}), found {tuple(actions.shape)}")
-        valid = torch.ones_like(actions, dtype=torch.bool)
-        if f"{ACTION}_is_pad" in batch:
-            valid = valid & ~batch[f"{ACTION}_is_pad"].unsqueeze(-1)
+        valid = self._target_weights(batch, actions.float())
         z, z_mask = self._encode(batch)
         extras = self._extras(batch)
         total, info = 0.0, {}

@@ -8,6 +8,11 @@ from .base import ActionHead
 from .gr00t import GR00THead
 from .oft import OFTHead
 from .pi import PIHead
+from .wrap import WrapLoss
+
+
+def _wrap(config) -> WrapLoss | None:
+    return WrapLoss(config.wrap_loss_weight, config.wrap_blend, config.wrap_min_t) if config.wrap_loss else None
 
 
 def _flow_args(config) -> dict:
@@ -19,11 +24,13 @@ def _flow_args(config) -> dict:
         beta_alpha=config.flow_beta_alpha,
         beta_beta=config.flow_beta_beta,
         time_scale=config.flow_time_scale,
+        wrap=_wrap(config),
     )
 
 
 def _oft(config, z_dim: int, state_dim: int) -> ActionHead:
-    return OFTHead(z_dim, config.oft_hidden_dim, config.oft_num_blocks, config.chunk_size, config.action_dim)
+    return OFTHead(z_dim, config.oft_hidden_dim, config.oft_num_blocks, config.chunk_size, config.action_dim,
+                   _wrap(config))
 
 
 def _pi(config, z_dim: int, state_dim: int) -> ActionHead:

@@ -20,7 +20,8 @@ class ActionHead(nn.Module, ABC):
 
     @abstractmethod
     def loss(self, z: Tensor, z_mask: Tensor, actions: Tensor, valid: Tensor, extras: dict) -> Tensor:
-        """Scalar training loss; valid (B, chunk_size, action_dim) is 1 where a target counts."""
+        """Scalar training loss; valid (B, chunk_size, action_dim) float weights, 0 where a target
+        does not count (padding, an embodiment's inactive slots, cleaned steps)."""
 
     @abstractmethod
     def sample(self, z: Tensor, z_mask: Tensor, extras: dict, noise: Tensor | None = None) -> Tensor:
@@ -28,9 +29,9 @@ class ActionHead(nn.Module, ABC):
 
 
 def masked_mean(values: Tensor, valid: Tensor) -> Tensor:
-    """Mean of `values` over the entries where `valid` is 1 (0 when none is)."""
+    """Weighted mean of `values` with weights `valid` (a finite 0 when every weight is 0)."""
     valid = valid.to(values.dtype)
-    return (values * valid).sum() / valid.sum().clamp_min(1.0)
+    return (values * valid).sum() / valid.sum().clamp_min(1e-6)
 
 
 def init_linear(module: nn.Module) -> None:

@@ -14,6 +14,7 @@ import torch
 from torch import Tensor
 
 from .base import ActionHead, masked_mean
+from .wrap import WrapLoss, split_periodic, wrap_term
 
 
 def repeat_batch(value, times: int):
@@ -31,8 +32,9 @@ class FlowHead(ActionHead):
     """A head that predicts velocities; subclasses define `context` and `velocity`."""
 
     def __init__(self, chunk_size: int, action_dim: int, noise_draws: int, steps: int,
-                 beta_alpha: float, beta_beta: float, time_scale: float):
+                 beta_alpha: float, beta_beta: float, time_scale: float, wrap: WrapLoss | None = None):
         super().__init__()
+        self.wrap = wrap
         self.chunk_size = chunk_size
         self.action_dim = action_dim
         self.noise_draws = noise_draws
@@ -61,8 +63,17 @@ class FlowHead(ActionHead):
         noise = torch.randn_like(actions)
         t = self.sample_time(actions.shape[0], actions.device)
         x_t = (1 - t[:, None, None]) * noise + t[:, None, None] * actions
-        v = self.velocity(x_t, t, context)
-        return masked_mean((v.float() - (actions - noise)) ** 2, valid)
+        v = self.velocity(x_t, t, context).float()
+        loss = masked_mean((v - (actions - noise)) ** 2, valid)
+        periodic = extras.get("periodic")
+        if self.wrap is not None and periodic is not None:
+            _, on_joints = split_periodic(valid, periodic.repeat(self.noise_draws, 1))
+            if on_joints is not None:
+                # One-step estimate of the clean action, compared with wrapping where t >= min_t.
+                clean = x_t + (1 - t[:, None, None]) * v
+                late = (t >= self.wrap.min_t).to(valid.dtype)[:, None, None]
+                loss = loss + self.wrap.weight * wrap_term(clean, actions, on_joints * late, self.wrap.blend)
+        return loss
 
     def sample(self, z: Tensor, z_mask: Tensor, extras: dict, noise: Tensor | None = None) -> Tensor:
         context = self.context(z, z_mask, extras)

@@ -8,6 +8,7 @@ from __future__ import annotations
 from torch import Tensor, nn
 
 from .base import ActionHead, init_linear, masked_mean
+from .wrap import WrapLoss, split_periodic, wrap_term
 
 
 class ResidualBlock(nn.Module):
@@ -24,9 +25,11 @@ class ResidualBlock(nn.Module):
 class OFTHead(ActionHead):
     """(B, K, D) query states -> (B, K, action_dim) actions, K = chunk_size."""
 
-    def __init__(self, input_dim: int, hidden_dim: int, num_blocks: int, chunk_size: int, action_dim: int):
+    def __init__(self, input_dim: int, hidden_dim: int, num_blocks: int, chunk_size: int, action_dim: int,
+                 wrap: WrapLoss | None = None):
         super().__init__()
         self.n_queries = chunk_size
+        self.wrap = wrap
         self.mlp = nn.Sequential(
             nn.LayerNorm(input_dim),
             nn.Linear(input_dim, hidden_dim),
@@ -41,7 +44,14 @@ class OFTHead(ActionHead):
         return self.mlp(z[:, -self.n_queries :].float())
 
     def loss(self, z: Tensor, z_mask: Tensor, actions: Tensor, valid: Tensor, extras: dict) -> Tensor:
-        return masked_mean((self(z) - actions).abs(), valid)
+        prediction = self(z)
+        if self.wrap is None:
+            return masked_mean((prediction - actions).abs(), valid)
+        plain, periodic = split_periodic(valid, extras.get("periodic"))
+        loss = masked_mean((prediction - actions).abs(), plain)
+        if periodic is not None:  # absolute joints: the wrap-aware residual instead of the raw one
+            loss = loss + self.wrap.weight * wrap_term(prediction, actions, periodic, self.wrap.blend)
+        return loss
 
     def sample(self, z: Tensor, z_mask: Tensor, extras: dict, noise: Tensor | None = None) -> Tensor:
         return self(z)
