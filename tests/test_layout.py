@@ -148,3 +148,13 @@ def test_fine_tune_embodiment_must_match_the_dataset(tiny_vlm):
     config = make_config(tiny_vlm, action_layout=True, embodiment="agilex")
     with pytest.raises(ValueError, match=r"--policy.embodiment=agilex: expected 14-dim actions, the dataset's 'action' has 7"):
         make_vlact_pre_post_processors(config, make_stats())
+
+
+def test_embodiment_loss_weights_scale_each_sample(tiny_vlm):
+    config = make_config(tiny_vlm, action_layout=True, embodiment="franka",
+                         mixture_embodiments=None, embodiment_loss_weights={"franka": 8.0})
+    policy = VLActPolicy(config)
+    batch = {"vlact_embodiment_id": torch.tensor([0, 0]), "vlact_sample_weight": torch.tensor([1.0, 0.5]),
+             "vlact_dim_mask": get_embodiment("franka").dim_mask.expand(2, -1)}
+    weights = policy._target_weights(batch, torch.zeros(2, 4, 20))
+    assert weights[0, 0, 12].item() == 8.0 and weights[1, 0, 12].item() == 4.0 and weights[0, 0, 0].item() == 0.0
