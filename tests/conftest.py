@@ -1,4 +1,4 @@
-"""Shared fixtures: a tiny random Qwen3-VL written to disk once per test session."""
+"""Shared fixtures, once per test session: a tiny random Qwen3-VL on disk and a short LIBERO recording."""
 
 from __future__ import annotations
 
@@ -8,7 +8,10 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("HF_DATASETS_OFFLINE", "1")
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from pathlib import Path
+
 import pytest
+from factories import BIN, SIZE, run
 
 from lerobot_vlact.tools.tiny_backbone import make_tiny_backbone
 
@@ -16,3 +19,12 @@ from lerobot_vlact.tools.tiny_backbone import make_tiny_backbone
 @pytest.fixture(scope="session")
 def tiny_vlm(tmp_path_factory) -> str:
     return str(make_tiny_backbone(tmp_path_factory.mktemp("tiny_vlm")))
+
+
+@pytest.fixture(scope="session")
+def libero_demo(tmp_path_factory) -> Path:
+    """Two short LIBERO episodes recorded with the scripted controller (real simulator)."""
+    root = tmp_path_factory.mktemp("data") / "libero_demo"
+    run([str(BIN / "vlact-record-libero-demo"), str(root), "--episodes", "2", "--max-steps", "12",
+         "--height", str(SIZE), "--width", str(SIZE)])
+    return root

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import torch
 from lerobot.configs.types import FeatureType, PolicyFeature
 
@@ -62,3 +67,16 @@ TINY_HEADS = dict(
 def adamw(policy, lr: float) -> torch.optim.AdamW:
     """AdamW over the policy's trainable parameters at one learning rate (tests fit a batch fast)."""
     return torch.optim.AdamW([p for group in policy.get_optim_params() for p in group["params"]], lr=lr)
+
+
+BIN = Path(sys.executable).parent
+SIZE = 64  # camera height/width of the recorded LIBERO demo and of the eval env
+ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+
+
+def run(cmd: list[str], timeout: int = 600) -> str:
+    """Run a console command as a user would; its output, or a failure showing the tail."""
+    result = subprocess.run(cmd, env=ENV, capture_output=True, text=True, timeout=timeout)
+    output = result.stdout + result.stderr
+    assert result.returncode == 0, f"{' '.join(cmd)}\nexit {result.returncode}\n{output[-6000:]}"
+    return output

@@ -7,9 +7,6 @@ as a user would run it, so LeRobot's own plugin discovery has to find `vlact`.
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -18,24 +15,7 @@ from safetensors.torch import load_file
 
 from lerobot_vlact import VLActPolicy
 
-BIN = Path(sys.executable).parent
-SIZE = 64  # camera height/width of the recorded demo and of the eval env
-ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-
-
-def run(cmd: list[str], timeout: int = 600) -> str:
-    result = subprocess.run(cmd, env=ENV, capture_output=True, text=True, timeout=timeout)
-    output = result.stdout + result.stderr
-    assert result.returncode == 0, f"{' '.join(cmd)}\nexit {result.returncode}\n{output[-6000:]}"
-    return output
-
-
-@pytest.fixture(scope="module")
-def libero_demo(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("data") / "libero_demo"
-    run([str(BIN / "vlact-record-libero-demo"), str(root), "--episodes", "2", "--max-steps", "12",
-         "--height", str(SIZE), "--width", str(SIZE)])
-    return root
+from factories import BIN, SIZE, run
 
 
 def train_args(vlm: str, data: Path, out: Path, steps: int) -> list[str]:

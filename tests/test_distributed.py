@@ -5,14 +5,13 @@ from __future__ import annotations
 import os
 import socket
 import subprocess
-from pathlib import Path
 
-import pytest
 import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
 from factories import make_config
-from test_cli import BIN, ENV, train_args
+from factories import BIN, ENV
+from test_cli import train_args
 from test_pretraining import write_llava
 
 HEADS = ["--policy.heads=[oft,pi,gr00t]", "--policy.pi_width=32", "--policy.pi_depth=2", "--policy.pi_heads=4",
@@ -72,13 +71,3 @@ def test_ranks_draw_different_caption_samples(tiny_vlm, tmp_path):
     rank0 = {i for batch in drawn[0] for i in batch}
     rank1 = {i for batch in drawn[1] for i in batch}
     assert len(rank0) == len(rank1) == 4 and not rank0 & rank1
-
-
-@pytest.fixture(scope="module")
-def libero_demo(tmp_path_factory) -> Path:
-    from test_cli import SIZE, run
-
-    root = tmp_path_factory.mktemp("data") / "libero_demo"
-    run([str(BIN / "vlact-record-libero-demo"), str(root), "--episodes", "1", "--max-steps", "10",
-         "--height", str(SIZE), "--width", str(SIZE)])
-    return root

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from test_cli import BIN, run
+from factories import BIN, run
 
 from lerobot_vlact.data.cleaning import GripperBounds, clean_episode, is_valid_task
 from lerobot_vlact.data.mixture import build_mixture
