@@ -15,11 +15,12 @@ def preprocessor(tiny_vlm):
     return pre
 
 
-def test_missing_camera(preprocessor):
+def test_missing_camera(tiny_vlm, preprocessor):
+    policy = VLActPolicy(make_config(tiny_vlm))
     batch = make_batch()
     del batch["observation.images.image2"]
     with pytest.raises(KeyError, match=r"camera 'observation.images.image2': expected .* found only \['observation.images.image'\]"):
-        preprocessor(batch)
+        policy.forward(preprocessor(batch))
 
 
 def test_action_dimension_differs_from_config(tiny_vlm, preprocessor):

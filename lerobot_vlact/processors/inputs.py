@@ -1,13 +1,15 @@
-"""Input steps: check what reaches the policy before any work is done, and resize camera images.
+"""Input steps: check camera images before any work is done, and resize them.
 
-`VLActCheckInputsStep` runs before the normalizer (so a missing camera or a wrong image is
-reported in plain words); `VLActResizeImagesStep` runs after the device step, so the
+Both act on every `observation.image*` key present, so a saved pipeline never pins camera names
+(LeRobot keeps a checkpoint's input features, renames cameras with --rename_map, and overrides
+only its stock steps); the policy reports a camera it needs that is missing.
+`VLActCheckInputsStep` runs before the normalizer (so a wrong image is reported in plain words); `VLActResizeImagesStep` runs after the device step, so the
 resize happens on the accelerator.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import torch
@@ -16,27 +18,21 @@ from lerobot.configs.types import PipelineFeatureType, PolicyFeature
 from lerobot.lerobot_types import TransitionKey
 from lerobot.processor import ObservationProcessorStep, ProcessorStep, ProcessorStepRegistry
 
+IMAGE_PREFIX = "observation.image"
+
 
 @dataclass
 @ProcessorStepRegistry.register(name="vlact_check_inputs_processor")
 class VLActCheckInputsStep(ProcessorStep):
-    """Every camera present as a float (B, 3, H, W) or (3, H, W) image.
+    """Every camera image is a float (B, 3, H, W) or (3, H, W) tensor.
 
-    Action dimensions are checked by the policy against its own config, which LeRobot keeps
-    current when a checkpoint is fine-tuned on a new robot (this step's saved JSON is not).
+    Camera presence and action dimensions are checked by the policy against its own config,
+    which LeRobot keeps current when a checkpoint is fine-tuned (this step's saved JSON is not).
     """
-
-    camera_keys: list[str] = field(default_factory=list)
 
     def __call__(self, transition):
         observation = transition.get(TransitionKey.OBSERVATION) or {}
-        for key in self.camera_keys:
-            if key not in observation:
-                cams = sorted(k for k in observation if k.startswith("observation.image"))
-                raise KeyError(
-                    f"camera '{key}': expected in the observation, found only {cams}; "
-                    "map your camera names with --rename_map"
-                )
+        for key in [k for k in observation if k.startswith(IMAGE_PREFIX)]:
             image = observation[key]
             if not isinstance(image, torch.Tensor) or not torch.is_floating_point(image):
                 kind = image.dtype if isinstance(image, torch.Tensor) else type(image).__name__
@@ -49,7 +45,7 @@ class VLActCheckInputsStep(ProcessorStep):
         return transition
 
     def get_config(self) -> dict[str, Any]:
-        return {"camera_keys": list(self.camera_keys)}
+        return {}
 
     def transform_features(
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
@@ -62,12 +58,11 @@ class VLActCheckInputsStep(ProcessorStep):
 class VLActResizeImagesStep(ObservationProcessorStep):
     """Resize each camera image to `image_size` (height, width) with antialiased bilinear filtering."""
 
-    camera_keys: list[str] = field(default_factory=list)
     image_size: tuple[int, int] = (224, 224)
 
     def observation(self, observation):
         size = tuple(self.image_size)
-        for key in self.camera_keys:
+        for key in [k for k in observation if k.startswith(IMAGE_PREFIX)]:
             image = observation[key]
             if tuple(image.shape[-2:]) != size:
                 batched = image if image.ndim == 4 else image.unsqueeze(0)
@@ -76,7 +71,7 @@ class VLActResizeImagesStep(ObservationProcessorStep):
         return observation
 
     def get_config(self) -> dict[str, Any]:
-        return {"camera_keys": list(self.camera_keys), "image_size": list(self.image_size)}
+        return {"image_size": list(self.image_size)}
 
     def transform_features(
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]

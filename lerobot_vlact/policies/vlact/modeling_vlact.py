@@ -95,6 +95,13 @@ class VLActPolicy(PreTrainedPolicy):
         """The single backbone pass of a batch: z (B, L, D) and its mask (B, L)."""
         if PROMPT_KEY not in batch:
             raise KeyError(f"'{PROMPT_KEY}': expected from VLAct's preprocessor, found keys {sorted(batch)}")
+        missing = [key for key in self.config.camera_keys if key not in batch]
+        if missing:
+            found = sorted(k for k in batch if k.startswith("observation.image"))
+            raise KeyError(
+                f"camera '{missing[0]}': expected in the observation, found only {found}; "
+                "map your camera names with --rename_map"
+            )
         images = [batch[key] for key in self.config.camera_keys]
         return self.backbone(images, list(batch[PROMPT_KEY]), self.n_queries)
 

@@ -94,12 +94,12 @@ def make_vlact_pre_post_processors(
     pre = [
         steps.rename_observations,
         steps.add_batch_dim,
-        VLActCheckInputsStep(camera_keys=config.camera_keys),
+        VLActCheckInputsStep(),
         VLActPromptStep(embodiment=embodiment),
         *layout_in,
         steps.normalize,
         steps.to_device,
-        VLActResizeImagesStep(camera_keys=config.camera_keys, image_size=tuple(config.image_size)),
+        VLActResizeImagesStep(image_size=tuple(config.image_size)),
     ]
     post = [*layout_out, steps.unnormalize, steps.to_cpu]
     return make_policy_processor_pipelines(input_steps=pre, output_steps=post)
