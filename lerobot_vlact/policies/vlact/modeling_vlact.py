@@ -25,6 +25,7 @@ from .backbone import QwenVLBackbone
 from .configuration_vlact import VLActConfig
 from .freezing import freeze_backbone
 from .heads import HEAD_BUILDERS
+from .model_card import vlact_model_card
 from .weights_loading import load_policy_weights
 
 T = TypeVar("T", bound="VLActPolicy")
@@ -71,6 +72,10 @@ class VLActPolicy(PreTrainedPolicy):
         model.load_report = load_policy_weights(model, model_file, device, model.config.reset_heads)
         model.config.reset_heads = False  # applied; this run's checkpoints reload their own heads
         return model
+
+    def generate_model_card(self, dataset_repo_id, model_type, license, tags, cfg=None, dataset_meta=None):
+        """VLAct's own card (backbone, heads, embodiments and slots, recipe); see `model_card`."""
+        return vlact_model_card(self.config, cfg, dataset_repo_id)
 
     # ---- training ------------------------------------------------------------------------
     def get_optim_params(self) -> list[dict]:
