@@ -145,8 +145,6 @@ def test_layout_fine_tune_and_eval_emit_native_actions(tiny_vlm, libero_demo, tm
     out = tmp_path / "layout"
     run(train_args(tiny_vlm, libero_demo, out, steps=2) + ["--policy.action_layout=true", "--policy.embodiment=franka"])
     model_dir = out / "checkpoints" / "last" / "pretrained_model"
-    post = json.loads((model_dir / "policy_postprocessor.json").read_text())["steps"]
-    assert post[0]["registry_name"] == "vlact_layout_to_native_processor"
     eval_dir = tmp_path / "eval"
     run([str(BIN / "lerobot-eval"), f"--policy.path={model_dir}", "--policy.device=cpu",
          "--env.type=libero", "--env.task=libero_object", "--env.task_ids=[0]",

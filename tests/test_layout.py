@@ -11,6 +11,7 @@ from factories import TINY_HEADS, make_batch, make_config, make_stats
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.embodiments import Embodiment, get_embodiment
+from lerobot_vlact.policies.vlact.layout_batch import embodiment_spec, layout_batch
 
 REPO = Path(__file__).resolve().parents[1]
 DEG = math.pi / 180
@@ -71,31 +72,59 @@ def layout_policy(tiny_vlm, heads=("oft",), **overrides):
     return policy, pre, post
 
 
-def test_processors_map_native_actions_into_the_layout_and_back(tiny_vlm):
+def test_policy_maps_native_actions_into_the_layout_and_back(tiny_vlm):
     policy, pre, post = layout_policy(tiny_vlm)
     raw = make_batch()
-    batch = pre(raw)
+    batch = layout_batch(policy.config, pre(raw))
     franka = get_embodiment("franka")
     assert batch["action"].shape == (2, 4, 20)
     torch.testing.assert_close(batch["action"], franka.to_layout(raw["action"]))
     assert torch.equal(batch["vlact_dim_mask"][0], franka.dim_mask)
+    assert policy.heads["oft"].mlp[-1].out_features == 20
     policy.eval()
-    native = post(policy.select_action(pre(make_batch(with_action=False))))
+    obs = pre(make_batch(with_action=False))
+    chunk = policy.predict_action_chunk(obs)
+    assert chunk.shape == (2, 4, 7)
+    native = post(policy.select_action(obs))
     assert native.shape == (2, 7)
+    assert torch.equal(native, post(chunk[:, 0]))
 
 
-def test_inactive_slots_give_zero_loss_and_zero_gradient(tiny_vlm):
-    policy, pre, _ = layout_policy(tiny_vlm)
-    batch = pre(make_batch())
+def mixture_policy(tiny_vlm):
+    torch.manual_seed(0)
+    config = make_config(tiny_vlm, mixture_embodiments=[embodiment_spec(get_embodiment("franka")),
+                                                        embodiment_spec(get_embodiment("agilex"))])
+    config.output_features["action"] = type(config.output_features["action"])(config.output_features["action"].type, (20,))
+    policy = VLActPolicy(config)
+    stats = make_stats()
+    stats["action"] = {"mean": torch.zeros(20), "std": torch.ones(20)}
+    pre, _ = make_vlact_pre_post_processors(config, stats)
+    raw = make_batch()
+    raw["action"] = torch.randn(2, 4, 20)
+    raw["observation.vlact_embodiment"] = torch.tensor([[0.0], [1.0]])
+    raw["observation.vlact_sample_weight"] = torch.ones(2, 1)
+    return policy, pre(raw)
+
+
+def test_inactive_slots_and_cleaned_steps_give_zero_loss_and_zero_gradient(tiny_vlm):
+    policy, batch = mixture_policy(tiny_vlm)
+    batch["action"][0, :, :12] = 50.0  # franka sample: slots it does not use
+    batch["action"][1, 2, :] = float("nan")  # agilex sample: a step removed by cleaning
     loss, _ = policy.forward(batch)
+    assert torch.isfinite(loss)
     changed = dict(batch, action=batch["action"].clone())
-    changed["action"][..., :12] = 50.0  # slots franka does not use
+    changed["action"][0, :, :12] = -7.0
+    changed["action"][1, 2, :] = float("nan")
     assert torch.equal(policy.forward(changed)[0], loss)
     loss.backward()
     out = policy.heads["oft"].mlp[-1]
+    franka_only = get_embodiment("franka").dim_mask & ~get_embodiment("agilex").dim_mask
+    policy.zero_grad()  # the franka sample alone: its inactive slots get exactly no gradient
+    only_franka = dict(batch, action_is_pad=torch.tensor([[False] * 4, [True] * 4]))
+    policy.forward(only_franka)[0].backward()
     inactive = ~get_embodiment("franka").dim_mask
     assert torch.count_nonzero(out.weight.grad[inactive]) == 0 and torch.count_nonzero(out.bias.grad[inactive]) == 0
-    assert torch.count_nonzero(out.weight.grad[~inactive]) > 0
+    assert torch.count_nonzero(out.weight.grad[franka_only]) > 0
     all_padded = dict(batch, action_is_pad=torch.ones_like(batch["action_is_pad"]))
     zero, _ = policy.forward(all_padded)
     assert torch.isfinite(zero) and zero.item() == 0.0
@@ -147,7 +176,7 @@ def test_wrap_term_is_absent_on_non_periodic_dims(tiny_vlm, monkeypatch):
 def test_fine_tune_embodiment_must_match_the_dataset(tiny_vlm):
     config = make_config(tiny_vlm, action_layout=True, embodiment="agilex")
     with pytest.raises(ValueError, match=r"--policy.embodiment=agilex: expected 14-dim actions, the dataset's 'action' has 7"):
-        make_vlact_pre_post_processors(config, make_stats())
+        VLActPolicy(config)
 
 
 def test_embodiment_loss_weights_scale_each_sample(tiny_vlm):

@@ -6,8 +6,8 @@ LeRobot 0.6.1 trains on exactly one dataset, so the mixture is written as one Le
 - `action` in the 20-dim layout after the cleaning rules (NaN where a slot or step is unsupervised);
 - `observation.state` zero-padded to the widest source;
 - `observation.vlact_embodiment` (the frame's index in the embodiment table) and
-  `observation.vlact_sample_weight` (mixture weight; 0 for a discarded chunk), consumed by
-  the policy's mixture step before normalisation;
+  `observation.vlact_sample_weight` (mixture weight; 0 for a discarded chunk), read by the
+  policy (never normalised: they are not policy input features);
 - `meta/vlact_mixture.json`: the embodiment table, the sources and the cleaning report.
 
 Mixture weights are honoured as per-frame loss weights: a source with weight w and n kept
@@ -40,7 +40,7 @@ import torch.nn.functional as F
 
 from lerobot_vlact.embodiments import LAYOUT_DIM, Embodiment, get_embodiment
 from lerobot_vlact.policies.vlact.configuration_vlact import MIXTURE_FILE
-from lerobot_vlact.processors.layout import EMBODIMENT_KEY, WEIGHT_KEY, embodiment_spec
+from lerobot_vlact.policies.vlact.layout_batch import EMBODIMENT_KEY, WEIGHT_KEY, embodiment_spec
 
 from .cleaning import GripperBounds, clean_episode, is_valid_task
 

@@ -1,4 +1,9 @@
-"""Prompt step: the task instruction and the embodiment name become the backbone's text prompt."""
+"""Prompt step: checks each sample's task instruction and hands it to the policy.
+
+The policy writes the final prompt (`format_prompt`) with each sample's embodiment name from its
+current config (and, in a mixture, from the frame's embodiment id), so a saved pipeline that is
+reused for fine-tuning on another robot never carries a stale robot name.
+"""
 
 from __future__ import annotations
 
@@ -12,18 +17,14 @@ PROMPT_KEY = "vlact_prompt"
 
 
 def format_prompt(embodiment: str, task: str) -> str:
-    return f"Robot: {embodiment}. Task: {task.strip()}"
+    return f"Robot: {embodiment}. Task: {task}"
 
 
 @dataclass
 @ProcessorStepRegistry.register(name="vlact_prompt_processor")
 class VLActPromptStep(ComplementaryDataProcessorStep):
-    """complementary_data["task"] (str or B strings) -> complementary_data["vlact_prompt"] (B strings).
-
-    String work only, so it is cheap enough to run at every environment step.
-    """
-
-    embodiment: str
+    """complementary_data["task"] (str or B strings) -> complementary_data["vlact_prompt"] (B
+    stripped instructions). String work only, cheap enough to run at every environment step."""
 
     def complementary_data(self, complementary_data: dict[str, Any]) -> dict[str, Any]:
         tasks = complementary_data.get("task")
@@ -37,11 +38,11 @@ class VLActPromptStep(ComplementaryDataProcessorStep):
         for i, task in enumerate(tasks):
             if not isinstance(task, str) or not task.strip():
                 raise ValueError(f"'task'[{i}]: expected a non-empty instruction string, found {task!r}")
-        complementary_data[PROMPT_KEY] = [format_prompt(self.embodiment, t) for t in tasks]
+        complementary_data[PROMPT_KEY] = [t.strip() for t in tasks]
         return complementary_data
 
     def get_config(self) -> dict[str, Any]:
-        return {"embodiment": self.embodiment}
+        return {}
 
     def transform_features(
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]

@@ -11,7 +11,7 @@ The forward never computes `lm_head` logits: it runs the inner `Qwen3VLModel` on
 
 from __future__ import annotations
 
-import logging
+import json
 from collections import OrderedDict
 from pathlib import Path
 
@@ -26,7 +26,6 @@ from .pixels import images_to_patches, tokens_per_image
 ACTION_QUERY_TOKEN = "<|action_query|>"  # nosec B105 - a vocabulary entry, not a secret
 PROMPT_CACHE_SIZE = 1024
 
-logger = logging.getLogger(__name__)
 
 
 def _check_vlm_source(name_or_path: str) -> None:
@@ -53,8 +52,25 @@ def load_tokenizer(config: VLActConfig):
     return tokenizer
 
 
+def _stored_backbone_config(config: VLActConfig) -> None:
+    """A recipe file naming `pretrained_path` has no `vlm_config`: take it from that checkpoint."""
+    path = Path(str(config.pretrained_path))
+    if path.is_dir():
+        stored = path / "config.json"
+    else:
+        from huggingface_hub import hf_hub_download
+
+        stored = Path(hf_hub_download(str(config.pretrained_path), "config.json", revision=config.pretrained_revision))
+    saved = json.loads(stored.read_text()) if stored.is_file() else {}
+    for key in ("vlm_config", "vlm_image_mean", "vlm_image_std"):
+        if getattr(config, key) is None and saved.get(key) is not None:
+            setattr(config, key, saved[key])
+
+
 def _load_vlm(config: VLActConfig) -> Qwen3VLForConditionalGeneration:
     attn = {"attn_implementation": config.attn_implementation} if config.attn_implementation else {}
+    if config.pretrained_path is not None and config.vlm_config is None:
+        _stored_backbone_config(config)
     if config.pretrained_path is not None and config.vlm_config is not None:
         hf_config = Qwen3VLConfig(**config.vlm_config)
         with no_init_weights():  # the policy checkpoint fills every weight

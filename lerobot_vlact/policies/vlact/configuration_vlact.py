@@ -240,7 +240,7 @@ class VLActConfig(PreTrainedConfig):
         if ACTION not in self.output_features:
             raise ValueError(f"VLAct needs an output feature '{ACTION}', found {sorted(self.output_features)}")
         for key in [k for k in self.input_features if k.startswith(MIXTURE_OBS_PREFIX)]:
-            del self.input_features[key]  # per-frame mixture metadata, consumed by the mixture step
+            del self.input_features[key]  # per-frame mixture metadata, read by the policy, never normalised
         for key, feature in self.image_features.items():
             if len(feature.shape) != 3 or feature.shape[0] != 3:
                 raise ValueError(f"{key}: expected an RGB image feature of shape (3, H, W), found {feature.shape}")

@@ -19,12 +19,13 @@ from lerobot.utils.device_utils import resolve_safetensors_device
 from torch import Tensor, nn
 
 from lerobot_vlact.data.caption_stream import CaptionStream, build_caption_stream
-from lerobot_vlact.processors.prompt import PROMPT_KEY
+from lerobot_vlact.processors.prompt import PROMPT_KEY, format_prompt
 
 from .backbone import QwenVLBackbone
 from .configuration_vlact import VLActConfig
 from .freezing import freeze_backbone
 from .heads import HEAD_BUILDERS
+from .layout_batch import acting_embodiment, embodiment_table, layout_batch, native_actions
 from .model_card import vlact_model_card
 from .weights_loading import load_policy_weights
 
@@ -39,6 +40,14 @@ class VLActPolicy(PreTrainedPolicy):
         super().__init__(config)
         config.validate_features()
         config.fill_embodiment(dataset_meta)
+        if config.action_layout and not config.mixture_embodiments:
+            embodiment = embodiment_table(config)[0]
+            native_dim = config.output_features[ACTION].shape[0]
+            if embodiment.action_dim != native_dim:
+                raise ValueError(
+                    f"--policy.embodiment={config.embodiment}: expected {embodiment.action_dim}-dim actions, "
+                    f"the dataset's '{ACTION}' has {native_dim}"
+                )
         self.backbone = QwenVLBackbone(config)
         self.frozen_modules = freeze_backbone(
             self.backbone.vlm, config.freeze_vision_encoder, config.freeze_llm_layers, config.freeze_embeddings
@@ -108,7 +117,18 @@ class VLActPolicy(PreTrainedPolicy):
                 "map your camera names with --rename_map"
             )
         images = [batch[key] for key in self.config.camera_keys]
-        return self.backbone(images, list(batch[PROMPT_KEY]), self.n_queries)
+        return self.backbone(images, self._prompts(batch), self.n_queries)
+
+    def _prompts(self, batch: dict) -> list[str]:
+        """Embodiment name + instruction per sample (a mixture frame names its own embodiment)."""
+        instructions = list(batch[PROMPT_KEY])
+        if self.config.mixture_embodiments and "vlact_embodiment_id" in batch:
+            table = embodiment_table(self.config)
+            names = [table[i].name for i in batch["vlact_embodiment_id"].tolist()]
+        else:
+            acting = acting_embodiment(self.config) if self.config.uses_layout else None
+            names = [acting[1].name if acting else self.config.embodiment] * len(instructions)
+        return [format_prompt(name, text) for name, text in zip(names, instructions)]
 
     def _extras(self, batch: dict) -> dict:
         return {
@@ -137,6 +157,8 @@ class VLActPolicy(PreTrainedPolicy):
         return valid * weights[:, None, None]
 
     def forward(self, batch: dict) -> tuple[Tensor, dict]:
+        if self.config.uses_layout:
+            batch = layout_batch(self.config, batch)
         actions = batch[ACTION]
         expected = (self.config.chunk_size, self.config.action_dim)
         if actions.ndim != 3 or tuple(actions.shape[1:]) != expected:
@@ -171,12 +193,18 @@ class VLActPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict, noise: Tensor | None = None, **kwargs) -> Tensor:
-        """(B, chunk_size, action_dim) normalised actions from the inference head; one backbone pass."""
+        """(B, chunk_size, native action dims) normalised actions from the inference head (in layout
+        mode mapped back from the 20 slots to the acting embodiment); one backbone pass."""
         device = batch[self.config.camera_keys[0]].device
         head = self.heads[self.config.active_inference_head]
+        extras = self._extras(batch)
+        acting = acting_embodiment(self.config) if self.config.uses_layout else None
+        if acting is not None:
+            extras["embodiment_id"] = torch.full((batch[self.config.camera_keys[0]].shape[0],), acting[0], device=device)
         with self._autocast(device):
             z, z_mask = self._encode(batch)
-            return head.sample(z, z_mask, self._extras(batch), noise=noise).float()
+            chunk = head.sample(z, z_mask, extras, noise=noise).float()
+        return native_actions(self.config, chunk) if self.config.uses_layout else chunk
 
     @torch.no_grad()
     def select_action(self, batch: dict, **kwargs) -> Tensor:

@@ -1,8 +1,8 @@
 """`make_vlact_pre_post_processors`: LeRobot's stock steps around VLAct's own.
 
-pre:  rename -> batch dim -> check inputs -> prompt -> [layout] -> normalize -> device -> resize images
-post: [layout -> native] -> unnormalize -> cpu
-[layout]: a mixture dataset's step, or native -> 20-dim layout for `--policy.action_layout`.
+pre:  rename -> batch dim -> check inputs -> prompt -> normalize -> device -> resize images
+post: unnormalize -> cpu
+(The 20-dim action layout is applied by the policy from its config: see `layout_batch`.)
 The stock steps keep their registered names, so LeRobot's overrides (rename map, device,
 stats) reach them when a checkpoint is loaded.
 """
@@ -15,14 +15,7 @@ import torch
 from lerobot.configs.types import NormalizationMode
 from lerobot.processor import make_default_policy_processor_steps, make_policy_processor_pipelines
 
-from lerobot_vlact.embodiments import get_embodiment
 from lerobot_vlact.processors.inputs import VLActCheckInputsStep, VLActResizeImagesStep
-from lerobot_vlact.processors.layout import (
-    VLActLayoutToNativeStep,
-    VLActMixtureStep,
-    VLActNativeToLayoutStep,
-    embodiment_spec,
-)
 from lerobot_vlact.processors.prompt import VLActPromptStep
 
 from .configuration_vlact import VLActConfig
@@ -73,33 +66,16 @@ def make_vlact_pre_post_processors(
     dataset_meta: Any | None = None,
 ):
     check_stats(config, dataset_stats)
-    embodiment = resolve_embodiment(config, dataset_meta)
+    resolve_embodiment(config, dataset_meta)
     steps = make_default_policy_processor_steps(config, dataset_stats)
-    layout_in, layout_out = [], []
-    if config.mixture_embodiments:
-        layout_in = [VLActMixtureStep(embodiments=list(config.mixture_embodiments))]
-        names = [e["name"] for e in config.mixture_embodiments]
-        if embodiment in names:  # a mixture policy can still act for one of its embodiments
-            layout_out = [VLActLayoutToNativeStep(embodiment=config.mixture_embodiments[names.index(embodiment)])]
-    elif config.action_layout:
-        spec = embodiment_spec(get_embodiment(embodiment))
-        native_dim = config.output_features["action"].shape[0]
-        if native_dim != len(spec["slots"]):
-            raise ValueError(
-                f"--policy.embodiment={embodiment}: expected {len(spec['slots'])}-dim actions, "
-                f"the dataset's 'action' has {native_dim}"
-            )
-        layout_in = [VLActNativeToLayoutStep(embodiment=spec)]
-        layout_out = [VLActLayoutToNativeStep(embodiment=spec)]
     pre = [
         steps.rename_observations,
         steps.add_batch_dim,
         VLActCheckInputsStep(),
-        VLActPromptStep(embodiment=embodiment),
-        *layout_in,
+        VLActPromptStep(),
         steps.normalize,
         steps.to_device,
         VLActResizeImagesStep(image_size=tuple(config.image_size)),
     ]
-    post = [*layout_out, steps.unnormalize, steps.to_cpu]
+    post = [steps.unnormalize, steps.to_cpu]
     return make_policy_processor_pipelines(input_steps=pre, output_steps=post)
