@@ -1,10 +1,9 @@
-"""Input steps: check camera images before any work is done, and resize them.
+"""Input step: check camera images before any work is done.
 
-Both act on every `observation.image*` key present, so a saved pipeline never pins camera names
-(LeRobot keeps a checkpoint's input features, renames cameras with --rename_map, and overrides
-only its stock steps); the policy reports a camera it needs that is missing.
-`VLActCheckInputsStep` runs before the normalizer (so a wrong image is reported in plain words); `VLActResizeImagesStep` runs after the device step, so the
-resize happens on the accelerator.
+It acts on every `observation.image*` key present, so a saved pipeline never pins camera names
+or sizes (LeRobot keeps a checkpoint's saved steps when fine-tuning and overrides only its stock
+ones); the policy reports a missing camera and resizes images to its own `image_size` on the
+device. It runs before the normalizer, so a wrong image is reported in plain words.
 """
 
 from __future__ import annotations
@@ -13,10 +12,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import torch
-import torch.nn.functional as F
 from lerobot.configs.types import PipelineFeatureType, PolicyFeature
 from lerobot.lerobot_types import TransitionKey
-from lerobot.processor import ObservationProcessorStep, ProcessorStep, ProcessorStepRegistry
+from lerobot.processor import ProcessorStep, ProcessorStepRegistry
 
 IMAGE_PREFIX = "observation.image"
 
@@ -46,32 +44,6 @@ class VLActCheckInputsStep(ProcessorStep):
 
     def get_config(self) -> dict[str, Any]:
         return {}
-
-    def transform_features(
-        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
-    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
-        return features
-
-
-@dataclass
-@ProcessorStepRegistry.register(name="vlact_resize_images_processor")
-class VLActResizeImagesStep(ObservationProcessorStep):
-    """Resize each camera image to `image_size` (height, width) with antialiased bilinear filtering."""
-
-    image_size: tuple[int, int] = (224, 224)
-
-    def observation(self, observation):
-        size = tuple(self.image_size)
-        for key in [k for k in observation if k.startswith(IMAGE_PREFIX)]:
-            image = observation[key]
-            if tuple(image.shape[-2:]) != size:
-                batched = image if image.ndim == 4 else image.unsqueeze(0)
-                resized = F.interpolate(batched, size=size, mode="bilinear", antialias=True, align_corners=False)
-                observation[key] = resized if image.ndim == 4 else resized.squeeze(0)
-        return observation
-
-    def get_config(self) -> dict[str, Any]:
-        return {"image_size": list(self.image_size)}
 
     def transform_features(
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import TypeVar
 
 import torch
+import torch.nn.functional as F
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_STATE
@@ -116,7 +117,13 @@ class VLActPolicy(PreTrainedPolicy):
                 f"camera '{missing[0]}': expected in the observation, found only {found}; "
                 "map your camera names with --rename_map"
             )
-        images = [batch[key] for key in self.config.camera_keys]
+        size = tuple(self.config.image_size)
+        images = [batch[key] if batch[key].ndim == 4 else batch[key].unsqueeze(0) for key in self.config.camera_keys]
+        images = [
+            image if tuple(image.shape[-2:]) == size
+            else F.interpolate(image, size=size, mode="bilinear", antialias=True, align_corners=False)
+            for image in images
+        ]
         return self.backbone(images, self._prompts(batch), self.n_queries)
 
     def _prompts(self, batch: dict) -> list[str]:

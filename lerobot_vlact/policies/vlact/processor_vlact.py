@@ -1,8 +1,9 @@
 """`make_vlact_pre_post_processors`: LeRobot's stock steps around VLAct's own.
 
-pre:  rename -> batch dim -> check inputs -> prompt -> normalize -> device -> resize images
+pre:  rename -> batch dim -> check images -> prompt -> normalize -> device
 post: unnormalize -> cpu
-(The 20-dim action layout is applied by the policy from its config: see `layout_batch`.)
+(The policy resizes images to its `image_size` on the device and applies the 20-dim action
+layout from its config, see `layout_batch`: saved steps hold nothing that fine-tuning changes.)
 The stock steps keep their registered names, so LeRobot's overrides (rename map, device,
 stats) reach them when a checkpoint is loaded.
 """
@@ -15,7 +16,7 @@ import torch
 from lerobot.configs.types import NormalizationMode
 from lerobot.processor import make_default_policy_processor_steps, make_policy_processor_pipelines
 
-from lerobot_vlact.processors.inputs import VLActCheckInputsStep, VLActResizeImagesStep
+from lerobot_vlact.processors.inputs import VLActCheckInputsStep
 from lerobot_vlact.processors.prompt import VLActPromptStep
 
 from .configuration_vlact import VLActConfig
@@ -75,7 +76,6 @@ def make_vlact_pre_post_processors(
         VLActPromptStep(),
         steps.normalize,
         steps.to_device,
-        VLActResizeImagesStep(image_size=tuple(config.image_size)),
     ]
     post = [steps.unnormalize, steps.to_cpu]
     return make_policy_processor_pipelines(input_steps=pre, output_steps=post)
