@@ -153,3 +153,25 @@ def test_layout_fine_tune_and_eval_emit_native_actions(tiny_vlm, libero_demo, tm
     assert json.loads((eval_dir / "eval_info.json").read_text())["overall"]["n_episodes"] == 1
     policy = VLActPolicy.from_pretrained(model_dir)
     assert policy.heads["oft"].mlp[-1].out_features == 20  # predicts the layout; the env got 7 dims
+
+
+def test_plot_actions_writes_one_panel_per_dimension(trained, libero_demo, tmp_path):
+    from PIL import Image
+
+    model_dir = trained / "checkpoints" / "last" / "pretrained_model"
+    out = tmp_path / "plot.png"
+    log = run([str(BIN / "vlact-plot-actions"), f"--policy.path={model_dir}", "--dataset.repo_id=local/libero_demo",
+               f"--dataset.root={libero_demo}", "--episode=1", f"--output={out}"])
+    assert "7 action dims, 12 frames" in log
+    width, height = Image.open(out).size
+    assert height > 7 * 100 and width > 500  # seven stacked panels
+
+
+def test_plot_actions_unknown_episode(trained, libero_demo):
+    import subprocess
+
+    model_dir = trained / "checkpoints" / "last" / "pretrained_model"
+    result = subprocess.run([str(BIN / "vlact-plot-actions"), f"--policy.path={model_dir}",
+                             "--dataset.repo_id=local/libero_demo", f"--dataset.root={libero_demo}", "--episode=5"],
+                            capture_output=True, text=True)
+    assert result.returncode != 0 and "--episode: expected 0..1 for local/libero_demo, found 5" in result.stderr
