@@ -158,7 +158,7 @@ class VLActPolicy(PreTrainedPolicy):
         if "vlact_sample_weight" in batch:
             weights = weights * batch["vlact_sample_weight"].to(actions.device)
         if self.config.embodiment_loss_weights and "vlact_embodiment_id" in batch:
-            names = [e["name"] for e in self.config.mixture_embodiments or []] or [self.config.embodiment]
+            names = [e.name for e in embodiment_table(self.config)] if self.config.uses_layout else [self.config.embodiment]
             table = torch.tensor([self.config.embodiment_loss_weights.get(n, 1.0) for n in names], device=actions.device)
             weights = weights * table[batch["vlact_embodiment_id"].to(actions.device)]
         return valid * weights[:, None, None]
