@@ -94,14 +94,17 @@ def test_fine_tune_from_policy_path(trained, libero_demo, tmp_path):
     assert changed, "fine-tuning changed no weight"
 
 
-def test_eval_in_libero(trained, tmp_path):
-    model_dir = trained / "checkpoints" / "last" / "pretrained_model"
-    out = tmp_path / "eval"
-    run([str(BIN / "lerobot-eval"), f"--policy.path={model_dir}", "--policy.device=cpu",
+def eval_one_libero_episode(model_dir: Path, out: Path, *extra: str) -> dict:
+    """Stock lerobot-eval, one short episode of LIBERO-Object task 0; its eval_info.json."""
+    run([str(BIN / "lerobot-eval"), f"--policy.path={model_dir}", "--policy.device=cpu", *extra,
          "--env.type=libero", "--env.task=libero_object", "--env.task_ids=[0]",
          f"--env.observation_height={SIZE}", f"--env.observation_width={SIZE}", "--env.episode_length=8",
          "--eval.n_episodes=1", "--eval.batch_size=1", f"--output_dir={out}"])
-    info = json.loads((out / "eval_info.json").read_text())
+    return json.loads((out / "eval_info.json").read_text())
+
+
+def test_eval_in_libero(trained, tmp_path):
+    info = eval_one_libero_episode(trained / "checkpoints" / "last" / "pretrained_model", tmp_path / "eval")
     assert info["overall"]["n_episodes"] == 1
 
 
@@ -119,12 +122,8 @@ def trained_three_heads(tiny_vlm, libero_demo, tmp_path_factory) -> Path:
 
 @pytest.mark.parametrize("head", ["oft", "pi", "gr00t"])
 def test_eval_three_heads_with_each_inference_head(trained_three_heads, tmp_path, head):
-    out = tmp_path / f"eval_{head}"
-    run([str(BIN / "lerobot-eval"), f"--policy.path={trained_three_heads}", "--policy.device=cpu",
-         f"--policy.inference_head={head}", "--env.type=libero", "--env.task=libero_object",
-         "--env.task_ids=[0]", f"--env.observation_height={SIZE}", f"--env.observation_width={SIZE}",
-         "--env.episode_length=8", "--eval.n_episodes=1", "--eval.batch_size=1", f"--output_dir={out}"])
-    assert json.loads((out / "eval_info.json").read_text())["overall"]["n_episodes"] == 1
+    info = eval_one_libero_episode(trained_three_heads, tmp_path / "eval", f"--policy.inference_head={head}")
+    assert info["overall"]["n_episodes"] == 1
 
 
 def test_fine_tune_with_a_fresh_head(trained_three_heads, libero_demo, tmp_path):
@@ -145,12 +144,7 @@ def test_layout_fine_tune_and_eval_emit_native_actions(tiny_vlm, libero_demo, tm
     out = tmp_path / "layout"
     run(train_args(tiny_vlm, libero_demo, out, steps=2) + ["--policy.action_layout=true", "--policy.embodiment=franka"])
     model_dir = out / "checkpoints" / "last" / "pretrained_model"
-    eval_dir = tmp_path / "eval"
-    run([str(BIN / "lerobot-eval"), f"--policy.path={model_dir}", "--policy.device=cpu",
-         "--env.type=libero", "--env.task=libero_object", "--env.task_ids=[0]",
-         f"--env.observation_height={SIZE}", f"--env.observation_width={SIZE}", "--env.episode_length=8",
-         "--eval.n_episodes=1", "--eval.batch_size=1", f"--output_dir={eval_dir}"])
-    assert json.loads((eval_dir / "eval_info.json").read_text())["overall"]["n_episodes"] == 1
+    assert eval_one_libero_episode(model_dir, tmp_path / "eval")["overall"]["n_episodes"] == 1
     policy = VLActPolicy.from_pretrained(model_dir)
     assert policy.heads["oft"].mlp[-1].out_features == 20  # predicts the layout; the env got 7 dims
 
