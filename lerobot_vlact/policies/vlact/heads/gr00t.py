@@ -18,13 +18,20 @@ from .flow import FlowHead
 from .layers import Attention, TimeEmbedding, feed_forward, zero_init
 
 
-def per_embodiment(layers: nn.ModuleList, x: Tensor, ids: Tensor) -> Tensor:
-    """Apply layers[ids[b]] to x[b]; only the embodiments present run."""
+def embodiment_groups(ids: Tensor, num_embodiments: int) -> list[tuple[int, Tensor]]:
+    """(embodiment, row mask) for each embodiment present; computed once per backbone pass, so the
+    integration steps do not synchronise with the host to find them again."""
+    if num_embodiments == 1:
+        return [(0, torch.ones_like(ids, dtype=torch.bool))]
+    return [(eid, ids == eid) for eid in ids.unique().tolist()]
+
+
+def per_embodiment(layers: nn.ModuleList, x: Tensor, groups: list[tuple[int, Tensor]]) -> Tensor:
+    """Apply layers[e] to the rows of embodiment e; only the embodiments present run."""
     if len(layers) == 1:
         return layers[0](x)
     out = None
-    for eid in ids.unique().tolist():
-        rows = ids == eid
+    for eid, rows in groups:
         y = layers[eid](x[rows])
         out = y.new_zeros(x.shape[0], *y.shape[1:]) if out is None else out
         out[rows] = y
@@ -76,16 +83,17 @@ class GR00THead(FlowHead):
         z = self.z_norm(z.to(self.z_norm.weight.dtype))
         ids = extras.get("embodiment_id")
         ids = torch.zeros(z.shape[0], dtype=torch.long, device=z.device) if ids is None else ids.long()
+        groups = embodiment_groups(ids, len(self.action_in))
         context = {"kv": [b.attn.project_kv(z) if b.is_cross else None for b in self.blocks],
-                   "mask": z_mask, "ids": ids}
+                   "mask": z_mask, "groups": groups}
         if self.use_state:
             if extras.get("state") is None:
                 raise KeyError("GR00T head with a state token: expected 'observation.state' in the batch, found none")
-            context["state_token"] = per_embodiment(self.state_in, extras["state"].float(), ids)[:, None]
+            context["state_token"] = per_embodiment(self.state_in, extras["state"].float(), groups)[:, None]
         return context
 
     def velocity(self, x_t: Tensor, t: Tensor, context: dict) -> Tensor:
-        x = per_embodiment(self.action_in, x_t, context["ids"])
+        x = per_embodiment(self.action_in, x_t, context["groups"])
         if self.use_state:
             x = torch.cat([context["state_token"], x], dim=1)
         x = x + self.position
@@ -94,4 +102,4 @@ class GR00THead(FlowHead):
             x = block(x, cond, kv, context["mask"])
         shift, scale = self.final_ada(cond)[:, None].chunk(2, dim=-1)
         x = self.final_norm(x) * (1 + scale) + shift
-        return per_embodiment(self.action_out, x[:, -self.chunk_size :], context["ids"])
+        return per_embodiment(self.action_out, x[:, -self.chunk_size :], context["groups"])
