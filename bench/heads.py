@@ -13,9 +13,9 @@ paper's head sizes.
 from __future__ import annotations
 
 import argparse
-import statistics
+import sys
 import tempfile
-import time
+from pathlib import Path
 
 import torch
 from lerobot.configs.types import FeatureType, PolicyFeature
@@ -23,6 +23,9 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot_vlact import VLActConfig, VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.policies.vlact.heads import HEAD_BUILDERS
 from lerobot_vlact.tools.tiny_backbone import make_config, make_tiny_backbone, make_tokenizer
+
+sys.path.insert(0, str(Path(__file__).parent))
+from common import timed, training_step  # noqa: E402
 
 CAMS = ("observation.images.image", "observation.images.image2")
 PAPER_HEADS = dict(oft_hidden_dim=5120, pi_width=1024, pi_depth=28, pi_heads=16, pi_mlp_dim=3072,
@@ -53,20 +56,6 @@ def param_ratios(size: str, head_dims: dict) -> dict[str, float]:
         config = policy_config("unused", ["oft"], head_dims, "cpu", "float32")
         return {name: sum(p.numel() for p in build(config, hidden, 8).parameters()) / backbone
                 for name, build in HEAD_BUILDERS.items()}
-
-
-def timed(fn, repeats: int, device: str) -> float:
-    fn()  # warm-up
-    samples = []
-    for _ in range(repeats):
-        if device == "cuda":
-            torch.cuda.synchronize()
-        start = time.perf_counter()
-        fn()
-        if device == "cuda":
-            torch.cuda.synchronize()
-        samples.append(time.perf_counter() - start)
-    return statistics.median(samples)
 
 
 def main() -> None:
@@ -101,14 +90,7 @@ def main() -> None:
             inputs = pre(dict(batch))
             optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1e-5)
 
-            def step():
-                with autocast:
-                    loss, _ = policy.forward(inputs)
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                optimizer.step()
-
-            train["+".join(heads)] = timed(step, args.repeats, device)
+            train["+".join(heads)] = timed(training_step(policy, inputs, optimizer, autocast), args.repeats, device)
             if len(heads) == 1:
                 policy.eval()
                 for steps in (4, 10) if heads[0] != "oft" else (None,):

@@ -12,11 +12,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +26,9 @@ VARIANTS = {
     "full + captions": {"caption": True},
     "frozen + captions": {"freeze_vision_encoder": True, "freeze_llm_layers": 0.5, "caption": True},
 }
+
+
+sys.path.insert(0, str(Path(__file__).parent))
 
 
 def four_b_counts() -> dict:
@@ -60,7 +61,7 @@ def write_captions(folder: Path) -> str:
 
 
 def measure(variant: str, steps: int) -> dict:
-    sys.path.insert(0, str(Path(__file__).parent))
+    from common import peak_memory_mb, timed, training_step
     from heads import PROXY_HEADS, policy_config
 
     from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
@@ -86,21 +87,8 @@ def measure(variant: str, steps: int) -> dict:
         optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1e-5)
         policy.train()
 
-        def step():
-            loss, _ = policy.forward(inputs)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-
-        step()
-        start = time.perf_counter()
-        for _ in range(steps):
-            step()
-        if device == "cuda":
-            torch.cuda.synchronize()
-        seconds = (time.perf_counter() - start) / steps
-    peak = (torch.cuda.max_memory_allocated() / 2**20 if device == "cuda"
-            else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+        seconds = timed(training_step(policy, inputs, optimizer), steps, device)
+    peak = peak_memory_mb(device)
     trainable = sum(p.numel() for g in policy.get_optim_params() for p in g["params"])
     return {"variant": variant, "device": device, "step_s": round(seconds, 3), "peak_mb": round(peak, 1),
             "trainable_m": round(trainable / 1e6, 2)}

@@ -11,13 +11,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import subprocess
 import sys
 import tempfile
-import time
+from pathlib import Path
 
 import torch
+
+
+sys.path.insert(0, str(Path(__file__).parent))
+from common import peak_memory_mb, timed, training_step  # noqa: E402
 
 
 def measure(size: str, steps: int, batch_size: int, chunk: int, dtype: str) -> dict:
@@ -47,27 +50,8 @@ def measure(size: str, steps: int, batch_size: int, chunk: int, dtype: str) -> d
     optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1e-5)
     autocast = torch.autocast(device, dtype=getattr(torch, dtype), enabled=dtype != "float32")
 
-    def step():
-        with autocast:
-            loss, _ = policy.forward(batch)
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-
-    step()  # warm-up (allocations, kernels)
-    if device == "cuda":
-        torch.cuda.synchronize()
-        torch.cuda.reset_peak_memory_stats()
-    start = time.perf_counter()
-    for _ in range(steps):
-        step()
-    if device == "cuda":
-        torch.cuda.synchronize()
-    seconds = (time.perf_counter() - start) / steps
-    if device == "cuda":
-        peak_mb = torch.cuda.max_memory_allocated() / 2**20
-    else:
-        peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    seconds = timed(training_step(policy, batch, optimizer, autocast), steps, device)
+    peak_mb = peak_memory_mb(device)
     params = sum(p.numel() for p in policy.parameters())
     return dict(size=size, device=device, dtype=dtype, batch_size=batch_size, chunk=chunk,
                 params_m=round(params / 1e6, 2), step_s=round(seconds, 4), peak_mb=round(peak_mb, 1))
