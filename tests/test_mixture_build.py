@@ -1,4 +1,4 @@
-"""`vlact-build-mixture` at scale: datatrove shards, workers, resume, copied streams, bad input, SLURM.
+"""`vlact-build-mixture` at scale: datatrove shards, workers, resume, copied streams, bad input, SLURM, Hub sources.
 
 Sources follow published datasets (tests/datasets_like.py): a LIBERO-like one (PNG images 64x64,
 10 fps, 7-dim actions) and an AgileX-like one (video 48x64, 25 fps, 14-dim actions), so the two
@@ -280,3 +280,99 @@ def test_the_slurm_executor_builds_what_the_local_one_builds(sources, tmp_path):
     local = tmp_path / "local"
     build_mixture({**data, "root": str(local)})
     assert_same_mixture(local, root)
+
+
+class FakeHub:
+    """`snapshot_download` served from local dataset folders (no network): files matching
+    `allow_patterns` are copied into the snapshot `cache_dir/datasets--owner--name/snapshots/<revision>`,
+    as huggingface_hub lays it out; every call is recorded."""
+
+    def __init__(self, datasets: dict[str, Path]):
+        self.datasets, self.calls = datasets, []
+
+    def snapshot_download(self, repo_id, *, repo_type, revision, cache_dir, allow_patterns=None, **_):
+        from fnmatch import fnmatch
+
+        assert repo_type == "dataset"
+        patterns = [allow_patterns] if isinstance(allow_patterns, str) else list(allow_patterns or ["*"])
+        patterns = [p + "*" if p.endswith("/") else p for p in patterns]  # huggingface_hub's folder rule
+        self.calls.append((repo_id, revision, patterns))
+        source = self.datasets[repo_id]
+        snapshot = Path(cache_dir) / f"datasets--{repo_id.replace('/', '--')}" / "snapshots" / revision
+        for path in source.rglob("*"):
+            name = str(path.relative_to(source))
+            if path.is_file() and any(fnmatch(name, p) for p in patterns):
+                (snapshot / name).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(path, snapshot / name)
+        return str(snapshot)
+
+
+@pytest.fixture
+def fake_hub(tmp_path, monkeypatch):
+    """LeRobot's and the builder's Hub downloads served by a `FakeHub`; nothing is under LeRobot's home."""
+    import huggingface_hub
+    from lerobot.datasets import dataset_metadata
+
+    hub = FakeHub({})
+    monkeypatch.setattr(dataset_metadata, "HF_LEROBOT_HOME", tmp_path / "home")  # no local copy under the repo id
+    monkeypatch.setattr(dataset_metadata, "HF_LEROBOT_HUB_CACHE", tmp_path / "hub")
+    monkeypatch.setattr(dataset_metadata, "get_safe_version", lambda repo_id, version, **_: version)
+    monkeypatch.setattr(dataset_metadata, "snapshot_download", hub.snapshot_download)
+    monkeypatch.setattr(huggingface_hub, "snapshot_download", hub.snapshot_download)
+    return hub
+
+
+def hub_source(repo_id: str, revision: str | None = None) -> dict:
+    return {"repo_id": repo_id, "revision": revision, "embodiment": "agilex", "weight": 1.0,
+            "cameras": dict(AGILEX_CAMERAS)}
+
+
+def test_a_hub_source_at_a_revision_builds_what_its_local_copy_builds(sources, tmp_path, fake_hub):
+    fake_hub.datasets["someone/agilex"] = sources[1]
+    local = spec(sources, tmp_path / "local")
+    local["sources"][1].update(repo_id="someone/agilex")
+    from_hub = spec(sources, tmp_path / "from_hub")
+    from_hub["sources"][1] = hub_source("someone/agilex", "v3.0")
+    build_mixture(local)
+    assert fake_hub.calls == []
+    build_mixture(from_hub)
+
+    assert_same_mixture(tmp_path / "local", tmp_path / "from_hub")
+    metadata, data = fake_hub.calls[:2]
+    assert metadata == ("someone/agilex", "v3.0", ["meta/*"]) and data == ("someone/agilex", "v3.0", ["data/*"])
+    videos = sorted({p for _, _, patterns in fake_hub.calls[2:] for p in patterns})  # fetched by the shards
+    assert videos and all(p.startswith("videos/") for p in videos)
+    assert {p.split("/")[1] for p in videos} == set(AGILEX_CAMERAS)  # the mapped cameras only, not cam_right_wrist
+
+
+def test_a_hub_source_already_at_the_target_size_keeps_its_streams(tmp_path, fake_hub, monkeypatch):
+    libero = libero_like(tmp_path / "libero", steps=12)
+    fake_hub.datasets["someone/agilex"] = agilex_like(tmp_path / "agilex", tasks=("fold the towel",), steps=12,
+                                                      size=(64, 64))
+    decoded = []
+    real = mixture_shard.video_frames
+    monkeypatch.setattr(mixture_shard, "video_frames", lambda path, *a: decoded.append(path) or real(path, *a))
+    data = spec((libero, None), tmp_path / "mixture", image_size=[64, 64])
+    data["sources"][1] = hub_source("someone/agilex")
+    info = build_mixture(data)
+    assert decoded == [] and fake_hub.calls[0][1] == "v3.0"  # LeRobot's codebase version when none is given
+    assert info["report"]["someone/agilex"]["written"]["streams_copied"] == {"observation.images.cam0": 1,
+                                                                            "observation.images.cam1": 1}
+
+
+def test_a_hub_file_that_differs_from_its_recorded_stream_info_is_decoded(tmp_path, fake_hub, monkeypatch):
+    libero = libero_like(tmp_path / "libero", steps=12)
+    agilex = agilex_like(tmp_path / "agilex", tasks=("fold the towel",), steps=12, size=(48, 64))
+    info_path = agilex / "meta" / "info.json"
+    recorded = json.loads(info_path.read_text())
+    for key in AGILEX_CAMERAS:  # metadata that claims the mixture's size, over files that are 48x64
+        recorded["features"][key]["info"].update({"video.height": 64, "video.width": 64})
+    info_path.write_text(json.dumps(recorded))
+    fake_hub.datasets["someone/agilex"] = agilex
+    decoded = []
+    real = mixture_shard.video_frames
+    monkeypatch.setattr(mixture_shard, "video_frames", lambda path, *a: decoded.append(path) or real(path, *a))
+    data = spec((libero, None), tmp_path / "mixture", image_size=[64, 64])
+    data["sources"][1] = hub_source("someone/agilex")
+    info = build_mixture(data)
+    assert len(decoded) == 2 and info["report"]["someone/agilex"]["written"]["streams_copied"] == {}

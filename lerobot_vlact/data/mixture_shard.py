@@ -29,7 +29,7 @@ from .cleaning import GripperFit, clean_episode
 from .mixture_format import EMBODIMENT_COLUMN, WEIGHT_COLUMN
 from .mixture_frames import FrameError, copy_stream, image_frames, video_frames
 from .mixture_plan import read_plan
-from .mixture_sources import fetch_files, flat_column
+from .mixture_sources import TargetStream, fetch_files, flat_column
 
 SHARD_REPORT = "vlact_shard.json"
 STAT_NAMES = ("min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99")
@@ -98,6 +98,18 @@ class _Source:
             fetch_files(info["name"], info["revision"], sorted({
                 str(self.video_file(k, e).relative_to(self.root)) for k in videos for e in episodes}))
 
+    def fetched_stream_matches(self, key: str, episode: int, size: tuple[int, int]) -> bool:
+        """Whether a Hub source's fetched video file holds the mixture's stream (the plan checked local files)."""
+        if not self.info["hub"]:
+            return True
+        from lerobot.datasets.video_utils import get_video_info
+
+        try:
+            info = get_video_info(self.video_file(key, episode))
+        except Exception:  # unreadable: decoding it names the file and episode
+            return False
+        return TargetStream.for_mixture(size).matches(info)
+
     def video_file(self, key: str, episode: int) -> Path:
         row = self.rows[episode]
         return self.root / self.meta.video_path.format(video_key=key, chunk_index=row[f"videos/{key}/chunk_index"],
@@ -153,7 +165,7 @@ def _write_episode(plan: dict, source: _Source, dataset, episode: dict, folder: 
     videos = dataset.videos
     encoded = []
     for camera in source.cameras:
-        if camera["reuse"]:
+        if camera["reuse"] and source.fetched_stream_matches(camera["key"], index, size):
             out = Path(tempfile.mkdtemp(dir=folder)) / f"{camera['target']}.mp4"
             row = source.rows[index]
             if copy_stream(source.video_file(camera["key"], index), row[f"videos/{camera['key']}/from_timestamp"],

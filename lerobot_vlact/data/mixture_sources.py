@@ -7,7 +7,10 @@ or video, or a camera's video file cannot be opened. A Hub source (`repo_id` + `
 that shard runs (`fetch_files`).
 
 A camera is *reused* when every one of its video files already has the mixture's frame size,
-codec and pixel format (`TargetStream`): its episodes' packets are copied, never decoded.
+codec and pixel format (`TargetStream`): its episodes' packets are copied, never decoded. A Hub
+source's video files are not here before its shards fetch them, so its cameras are judged by the
+stream info LeRobot recorded in `meta/info.json`, and each shard checks the files it fetched
+(a file that does not match is decoded; one that cannot be read is named by the shard's error).
 """
 
 from __future__ import annotations
@@ -134,6 +137,10 @@ def _probe_cameras(source: SourceSpec, meta, target: TargetStream) -> list[Camer
     for key, mixture_key in source.cameras.items():
         if key not in meta.video_keys:
             cameras.append(Camera(key, mixture_key, "image", False))
+            continue
+        if source.root is None:  # a Hub source: its videos are fetched by the shards (see the module)
+            recorded = meta.features[key].get("info") or {}
+            cameras.append(Camera(key, mixture_key, "video", target.matches(recorded)))
             continue
         rows = episode_table(meta, ["episode_index", f"videos/{key}/chunk_index", f"videos/{key}/file_index"])
         files: dict[tuple[int, int], list[int]] = {}
