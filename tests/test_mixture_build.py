@@ -376,3 +376,13 @@ def test_a_hub_file_that_differs_from_its_recorded_stream_info_is_decoded(tmp_pa
     data["sources"][1] = hub_source("someone/agilex")
     info = build_mixture(data)
     assert len(decoded) == 2 and info["report"]["someone/agilex"]["written"]["streams_copied"] == {}
+
+
+def test_a_source_named_by_repo_id_that_lerobot_has_locally_is_not_fetched(sources, tmp_path, fake_hub):
+    from lerobot.datasets import dataset_metadata
+
+    shutil.copytree(sources[1], dataset_metadata.HF_LEROBOT_HOME / "someone" / "agilex")  # as lerobot-record leaves it
+    data = spec(sources, tmp_path / "mixture")
+    data["sources"][1] = hub_source("someone/agilex")
+    info = build_mixture(data)
+    assert fake_hub.calls == [] and info["report"]["someone/agilex"]["written"]["frames"] == 24

@@ -141,8 +141,8 @@ def make_plan(spec: MixtureSpec, cleaned: list[CleanedSource], warnings: list[st
         source = c.opened.spec
         gripper = c.gripper
         sources.append({
-            "name": source.repo_id, "root": str(c.opened.root), "hub": source.root is None,
-            "revision": c.opened.meta.revision if source.root is None else None,
+            "name": source.repo_id, "root": str(c.opened.root), "hub": c.opened.from_hub,
+            "revision": c.opened.meta.revision if c.opened.from_hub else None,
             "embodiment": source.embodiment.spec(), "embodiment_id": table.index(source.embodiment),
             "weight": source.weight, "fps": source_fps(c.opened),
             "frame_weight": source.weight / total_weight * total_kept / c.kept,

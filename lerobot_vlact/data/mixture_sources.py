@@ -2,9 +2,11 @@
 
 `open_source` fails, naming the source, before anything is written when the dataset's features do
 not match its declared embodiment (action width), a mapped camera is missing or not an RGB image
-or video, or a camera's video file cannot be opened. A Hub source (`repo_id` + `revision`, no
-`root`) is fetched into LeRobot's Hub cache: `meta/` and `data/` here, a shard's video files when
-that shard runs (`fetch_files`).
+or video, or a camera's video file cannot be opened. A source with a `repo_id` and no `root`
+is read where LeRobot finds it: its own copy under LeRobot's home folder (`HF_LEROBOT_HOME/<repo_id>`,
+where `lerobot-record` leaves one) if there is one, else the Hub at `revision`, fetched into
+LeRobot's Hub cache: `meta/` and `data/` here, a shard's video files when that shard runs
+(`fetch_files`).
 
 A camera is *reused* when every one of its video files already has the mixture's frame size,
 codec and pixel format (`TargetStream`): its episodes' packets are copied, never decoded. A Hub
@@ -60,6 +62,7 @@ class OpenedSource:
     actions: np.ndarray  # (frames, action_dim) float64, in the dataset's frame order
     cameras: list[Camera]
     state_dim: int  # 0 when the source has no observation.state
+    from_hub: bool  # read from a snapshot in LeRobot's Hub cache (its files fetched as needed)
 
     @property
     def root(self) -> Path:
@@ -130,7 +133,7 @@ def _read_actions(source: SourceSpec, meta) -> np.ndarray:
     return np.concatenate(parts)
 
 
-def _probe_cameras(source: SourceSpec, meta, target: TargetStream) -> list[Camera]:
+def _probe_cameras(source: SourceSpec, meta, target: TargetStream, from_hub: bool) -> list[Camera]:
     from lerobot.datasets.video_utils import get_video_info
 
     cameras = []
@@ -138,7 +141,7 @@ def _probe_cameras(source: SourceSpec, meta, target: TargetStream) -> list[Camer
         if key not in meta.video_keys:
             cameras.append(Camera(key, mixture_key, "image", False))
             continue
-        if source.root is None:  # a Hub source: its videos are fetched by the shards (see the module)
+        if from_hub:  # its videos are fetched by the shards (see the module)
             recorded = meta.features[key].get("info") or {}
             cameras.append(Camera(key, mixture_key, "video", target.matches(recorded)))
             continue
@@ -165,12 +168,15 @@ def _probe_cameras(source: SourceSpec, meta, target: TargetStream) -> list[Camer
 
 def open_source(source: SourceSpec, target: TargetStream) -> OpenedSource:
     """Open and check one source (see the module); reads its action column, writes nothing."""
-    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+    from lerobot.datasets.dataset_metadata import HF_LEROBOT_HUB_CACHE, LeRobotDatasetMetadata
 
     meta = LeRobotDatasetMetadata(source.repo_id, root=source.root, revision=source.revision)
     if not meta.total_episodes:
         raise ValueError(f"{source.where}: the dataset has no episodes")
     state_dim = _check_features(source, meta)
-    if source.root is None:
+    # no root: LeRobot reads a copy under its home folder if there is one, else a snapshot of the Hub's
+    from_hub = source.root is None and Path(meta.root).is_relative_to(HF_LEROBOT_HUB_CACHE)
+    if from_hub:
         fetch_files(source.repo_id, meta.revision, ["data/*"])
-    return OpenedSource(source, meta, _read_actions(source, meta), _probe_cameras(source, meta, target), state_dim)
+    return OpenedSource(source, meta, _read_actions(source, meta), _probe_cameras(source, meta, target, from_hub),
+                        state_dim, from_hub)
