@@ -62,6 +62,7 @@ TINY_HEADS = dict(
     pi_width=32, pi_depth=2, pi_heads=4, pi_mlp_dim=64,
     gr00t_width=32, gr00t_depth=2, gr00t_heads=4,
 )
+TINY_HEAD_FLAGS = [f"--policy.{name}={value}" for name, value in TINY_HEADS.items()]  # the same, for lerobot-train
 
 
 def adamw(policy, lr: float) -> torch.optim.AdamW:

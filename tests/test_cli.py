@@ -15,7 +15,7 @@ from safetensors.torch import load_file
 
 from lerobot_vlact import VLActPolicy
 
-from factories import BIN, SIZE, run
+from factories import BIN, SIZE, TINY_HEAD_FLAGS, run
 
 
 def train_args(vlm: str, data: Path, out: Path, steps: int) -> list[str]:
@@ -111,9 +111,7 @@ def test_eval_in_libero(trained, tmp_path):
 @pytest.fixture(scope="module")
 def trained_three_heads(tiny_vlm, libero_demo, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("runs") / "three_heads"
-    heads = ["--policy.heads=[oft,pi,gr00t]", "--policy.pi_width=32", "--policy.pi_depth=2",
-             "--policy.pi_heads=4", "--policy.pi_mlp_dim=64", "--policy.gr00t_width=32",
-             "--policy.gr00t_depth=2", "--policy.gr00t_heads=4"]
+    heads = ["--policy.heads=[oft,pi,gr00t]", *TINY_HEAD_FLAGS]
     log = run(train_args(tiny_vlm, libero_demo, out, steps=3) + heads)
     for name in ("loss_oft", "loss_pi", "loss_gr00t"):
         assert name in log, name

@@ -10,12 +10,11 @@ import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
 from factories import make_config
-from factories import BIN, ENV
+from factories import BIN, ENV, TINY_HEAD_FLAGS
 from test_cli import train_args
 from test_pretraining import write_llava
 
-HEADS = ["--policy.heads=[oft,pi,gr00t]", "--policy.pi_width=32", "--policy.pi_depth=2", "--policy.pi_heads=4",
-         "--policy.pi_mlp_dim=64", "--policy.gr00t_width=32", "--policy.gr00t_depth=2", "--policy.gr00t_heads=4"]
+HEADS = ["--policy.heads=[oft,pi,gr00t]", *TINY_HEAD_FLAGS]
 
 
 def free_port() -> int:

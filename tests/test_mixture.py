@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from datasets_like import agilex_like, droid_like, libero_like
-from factories import BIN, run
+from factories import BIN, TINY_HEAD_FLAGS, run
 
 from lerobot_vlact.data import mixture_finish
 from lerobot_vlact.data.mixture import build_mixture, partial_folder
@@ -125,9 +125,7 @@ def test_stock_lerobot_train_pretrains_on_the_mixture_with_three_heads(mixture, 
     log = run([str(BIN / "lerobot-train"), "--policy.type=vlact", f"--policy.vlm_name_or_path={tiny_vlm}",
                "--policy.dtype=float32", "--policy.device=cpu", "--policy.push_to_hub=false",
                "--policy.chunk_size=4", "--policy.n_action_steps=4", "--policy.oft_hidden_dim=64",
-               "--policy.image_size=[32,32]", "--policy.heads=[oft,pi,gr00t]", "--policy.pi_width=32",
-               "--policy.pi_depth=2", "--policy.pi_heads=4", "--policy.pi_mlp_dim=64", "--policy.gr00t_width=32",
-               "--policy.gr00t_depth=2", "--policy.gr00t_heads=4",
+               "--policy.image_size=[32,32]", "--policy.heads=[oft,pi,gr00t]", *TINY_HEAD_FLAGS,
                "--policy.embodiment_loss_weights={franka_libero: 8.0, agilex: 1.0}",
                "--dataset.repo_id=local/mixture", f"--dataset.root={root}", f"--output_dir={out}", "--steps=3",
                "--batch_size=4", "--num_workers=0", "--save_freq=3", "--log_freq=1", "--wandb.enable=false"])

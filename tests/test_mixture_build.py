@@ -21,7 +21,7 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 from datasets_like import agilex_like, libero_like
-from factories import BIN, ENV, run
+from factories import BIN, ENV, TINY_HEAD_FLAGS, run
 
 from lerobot_vlact.data import mixture_shard
 from lerobot_vlact.data.mixture import build_mixture, partial_folder
@@ -124,9 +124,8 @@ def test_stock_lerobot_train_trains_on_the_two_worker_mixture_with_three_heads(b
     log = run([str(BIN / "lerobot-train"), "--policy.type=vlact", f"--policy.vlm_name_or_path={tiny_vlm}",
                "--policy.dtype=float32", "--policy.device=cpu", "--policy.push_to_hub=false",
                "--policy.chunk_size=4", "--policy.n_action_steps=4", "--policy.oft_hidden_dim=64",
-               "--policy.image_size=[32,32]", "--policy.heads=[oft,pi,gr00t]", "--policy.pi_width=32",
-               "--policy.pi_depth=2", "--policy.pi_heads=4", "--policy.pi_mlp_dim=64", "--policy.gr00t_width=32",
-               "--policy.gr00t_depth=2", "--policy.gr00t_heads=4", "--dataset.repo_id=local/mixture",
+               "--policy.image_size=[32,32]", "--policy.heads=[oft,pi,gr00t]", *TINY_HEAD_FLAGS,
+               "--dataset.repo_id=local/mixture",
                f"--dataset.root={two}", f"--output_dir={out}", "--steps=2", "--batch_size=4", "--num_workers=0",
                "--save_freq=2", "--log_freq=1", "--wandb.enable=false"])
     last = log.split("step:2")[-1].split("\n")[0]
@@ -184,12 +183,18 @@ def test_a_killed_build_resumes_where_it_stopped(sources, built, tmp_path, monke
     assert_same_mixture(built[0], root)
 
 
-def test_a_camera_already_at_the_target_size_keeps_its_encoded_stream(tmp_path, monkeypatch):
+@pytest.fixture
+def decoded(monkeypatch) -> list[Path]:
+    """The video files the builder decodes, recorded in order as it opens them."""
+    paths = []
+    real = mixture_shard.video_frames
+    monkeypatch.setattr(mixture_shard, "video_frames", lambda path, *a: paths.append(path) or real(path, *a))
+    return paths
+
+
+def test_a_camera_already_at_the_target_size_keeps_its_encoded_stream(tmp_path, decoded):
     libero = libero_like(tmp_path / "libero", steps=12)  # PNG images, 10 fps: sets the mixture's fps
     agilex = agilex_like(tmp_path / "agilex", tasks=("fold the towel", "stack the cups"), steps=12, size=(64, 64))
-    decoded = []
-    real = mixture_shard.video_frames
-    monkeypatch.setattr(mixture_shard, "video_frames", lambda path, *a: decoded.append(path) or real(path, *a))
     root = tmp_path / "mixture"
     info = build_mixture(spec((libero, agilex), root, image_size=[64, 64], shard_episodes=2))
     assert decoded == []  # the AgileX streams were never decoded (and LIBERO has images, no video)
@@ -345,13 +350,10 @@ def test_a_hub_source_at_a_revision_builds_what_its_local_copy_builds(sources, t
     assert {p.split("/")[1] for p in videos} == set(AGILEX_CAMERAS)  # the mapped cameras only, not cam_right_wrist
 
 
-def test_a_hub_source_already_at_the_target_size_keeps_its_streams(tmp_path, fake_hub, monkeypatch):
+def test_a_hub_source_already_at_the_target_size_keeps_its_streams(tmp_path, fake_hub, decoded):
     libero = libero_like(tmp_path / "libero", steps=12)
     fake_hub.datasets["someone/agilex"] = agilex_like(tmp_path / "agilex", tasks=("fold the towel",), steps=12,
                                                       size=(64, 64))
-    decoded = []
-    real = mixture_shard.video_frames
-    monkeypatch.setattr(mixture_shard, "video_frames", lambda path, *a: decoded.append(path) or real(path, *a))
     data = spec((libero, None), tmp_path / "mixture", image_size=[64, 64])
     data["sources"][1] = hub_source("someone/agilex")
     info = build_mixture(data)
@@ -360,7 +362,7 @@ def test_a_hub_source_already_at_the_target_size_keeps_its_streams(tmp_path, fak
                                                                             "observation.images.cam1": 1}
 
 
-def test_a_hub_file_that_differs_from_its_recorded_stream_info_is_decoded(tmp_path, fake_hub, monkeypatch):
+def test_a_hub_file_that_differs_from_its_recorded_stream_info_is_decoded(tmp_path, fake_hub, decoded):
     libero = libero_like(tmp_path / "libero", steps=12)
     agilex = agilex_like(tmp_path / "agilex", tasks=("fold the towel",), steps=12, size=(48, 64))
     info_path = agilex / "meta" / "info.json"
@@ -369,9 +371,6 @@ def test_a_hub_file_that_differs_from_its_recorded_stream_info_is_decoded(tmp_pa
         recorded["features"][key]["info"].update({"video.height": 64, "video.width": 64})
     info_path.write_text(json.dumps(recorded))
     fake_hub.datasets["someone/agilex"] = agilex
-    decoded = []
-    real = mixture_shard.video_frames
-    monkeypatch.setattr(mixture_shard, "video_frames", lambda path, *a: decoded.append(path) or real(path, *a))
     data = spec((libero, None), tmp_path / "mixture", image_size=[64, 64])
     data["sources"][1] = hub_source("someone/agilex")
     info = build_mixture(data)

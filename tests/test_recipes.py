@@ -15,15 +15,14 @@ from pathlib import Path
 import pytest
 import torch
 from datasets_like import agilex_like, droid_like, libero_like
-from factories import BIN, run
+from factories import BIN, TINY_HEAD_FLAGS, run
 from test_pretraining import write_llava
 
 from lerobot_vlact.data.mixture import build_mixture
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
-TINY = ["--policy.dtype=float32", "--policy.device=cpu", "--policy.oft_hidden_dim=64", "--policy.pi_width=32",
-        "--policy.pi_depth=2", "--policy.pi_heads=4", "--policy.pi_mlp_dim=64", "--policy.gr00t_width=32",
-        "--policy.gr00t_depth=2", "--policy.gr00t_heads=4", "--policy.image_size=[32,32]",
+TINY = ["--policy.dtype=float32", "--policy.device=cpu", "--policy.oft_hidden_dim=64", *TINY_HEAD_FLAGS,
+        "--policy.image_size=[32,32]",
         "--batch_size=2", "--num_workers=0", "--log_freq=1", "--wandb.enable=false"]
 RENAME = '--rename_map={"observation.images.image": "observation.images.cam0", "observation.images.image2": "observation.images.cam1"}'
 
