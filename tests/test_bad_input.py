@@ -26,6 +26,21 @@ def test_missing_camera(tiny_vlm, preprocessor):
         policy.forward(preprocessor(batch))
 
 
+def test_a_training_batch_camera_the_policy_does_not_read_is_named_once(tiny_vlm, preprocessor, caplog):
+    """As after `--policy.path` with a --rename_map onto a camera name the checkpoint never had."""
+    policy = VLActPolicy(make_config(tiny_vlm)).train()
+    batch = make_batch()
+    batch["observation.images.cam2"] = batch["observation.images.image"].clone()
+    with caplog.at_level("WARNING"):
+        policy.forward(preprocessor(batch))
+        policy.forward(preprocessor(batch))
+    warnings = [r.getMessage() for r in caplog.records if "not inputs of this policy" in r.getMessage()]
+    assert warnings == [
+        "cameras ['observation.images.cam2'] of the training batch are not inputs of this policy, which reads "
+        "['observation.images.image', 'observation.images.image2'] (the cameras it was built or pre-trained with); "
+        "they are ignored. Map your cameras onto those names with --rename_map to train on them."]
+
+
 def test_action_dimension_differs_from_config(tiny_vlm, preprocessor):
     policy = VLActPolicy(make_config(tiny_vlm))
     batch = preprocessor(make_batch())

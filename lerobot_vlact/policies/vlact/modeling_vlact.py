@@ -9,6 +9,7 @@ velocity field over `flow_steps`, reusing z and the keys/values derived from it)
 """
 
 import builtins
+import logging
 import math
 from collections import deque
 from pathlib import Path
@@ -41,6 +42,7 @@ from .rtc import prefix_guidance, rtc_processor_for
 from .training_start import adopt_dataset, log_changes, report_inherited
 from .weights_loading import check_finite_weights, load_policy_weights
 
+logger = logging.getLogger(__name__)
 T = TypeVar("T", bound="VLActPolicy")
 
 
@@ -143,6 +145,16 @@ class VLActPolicy(PreTrainedPolicy):
             )
         return [batch[key] if batch[key].ndim == 4 else batch[key].unsqueeze(0) for key in self.config.camera_keys]
 
+    def _warn_unused_cameras(self, batch: dict) -> None:
+        """Names the cameras of a training batch that the policy does not read (LeRobot keeps a
+        checkpoint's cameras under --policy.path, and a camera mapped onto a new name is then unused)."""
+        unused = sorted(k for k in batch if k.startswith("observation.image") and not k.endswith("_is_pad")
+                        and k not in self.config.camera_keys)
+        if unused:
+            logger.warning("cameras %s of the training batch are not inputs of this policy, which reads %s (the "
+                           "cameras it was built or pre-trained with); they are ignored. Map your cameras onto "
+                           "those names with --rename_map to train on them.", unused, list(self.config.camera_keys))
+
     def _encode(self, batch: dict) -> tuple[Tensor, Tensor]:
         """The single backbone pass of a batch: z (B, L, D) and its mask (B, L)."""
         if PROMPT_KEY not in batch:
@@ -167,6 +179,8 @@ class VLActPolicy(PreTrainedPolicy):
         losses, already weighted, whose mean is the scalar loss (LeRobot's `--sample_weighting`)."""
         if reduction not in ("mean", "none"):
             raise ValueError(f"reduction: expected 'mean' or 'none', found {reduction!r}")
+        if self.training and self._training_steps == 0:
+            self._warn_unused_cameras(batch)
         targets: ActionTargets = self.layout.targets(batch, self.config.chunk_size)
         z, z_mask = self._encode(batch)
         extras = self._extras(batch, targets.embodiment_id)
