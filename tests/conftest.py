@@ -28,3 +28,10 @@ def libero_demo(tmp_path_factory) -> Path:
     run([str(BIN / "vlact-record-libero-demo"), str(root), "--episodes", "2", "--max-steps", "12",
          "--height", str(SIZE), "--width", str(SIZE)])
     return root
+
+
+def pytest_collection_modifyitems(items):
+    """A test that runs a console command or a simulator is slow: it leaves the fast tier."""
+    for item in items:
+        if any(item.get_closest_marker(name) for name in ("subprocess", "libero", "aloha")):
+            item.add_marker(pytest.mark.slow)

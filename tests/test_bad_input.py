@@ -103,6 +103,7 @@ def test_config_field_errors(tiny_vlm):
         make_config(tiny_vlm, dtype="fp8")
 
 
+@pytest.mark.subprocess
 @pytest.mark.parametrize("args, message", [
     (["--policy.heads=[oft,fast]"], "--policy.heads: expected a non-empty subset of ['oft', 'pi', 'gr00t'], found ['oft', 'fast']"),
     (["--policy.chunk_size=0"], "--policy.chunk_size: expected >= 1, found 0"),

@@ -172,6 +172,8 @@ def test_a_restored_stream_draws_the_batch_the_uninterrupted_stream_draws(tiny_v
         restore_caption_state(resumed, tmp_path)
 
 
+@pytest.mark.subprocess
+@pytest.mark.libero
 def test_resume_through_lerobot_train_draws_the_uninterrupted_batch(tiny_vlm, libero_demo, tmp_path):
     captions = write_llava(tmp_path, n=8)
     out = tmp_path / "run"

@@ -66,6 +66,8 @@ def trained(tiny_vlm, libero_demo, tmp_path_factory) -> dict:
     return {"work": work, "checkpoint": checkpoint.resolve(), "reference": reference, "vlm": tiny_vlm}
 
 
+@pytest.mark.subprocess
+@pytest.mark.libero
 def test_checkpoint_holds_tokenizer_chat_template_and_image_processor(trained):
     checkpoint = trained["checkpoint"]
     assert json.loads((checkpoint / "config.json").read_text())["vlm_name_or_path"] == "my_backbone"  # as typed
@@ -83,6 +85,8 @@ def test_checkpoint_holds_tokenizer_chat_template_and_image_processor(trained):
     assert image == base  # every setting, as the backbone folder's processor has it
 
 
+@pytest.mark.subprocess
+@pytest.mark.libero
 def test_reload_from_another_working_directory(trained, tmp_path):
     out = tmp_path / "actions.safetensors"
     elsewhere = tmp_path / "elsewhere"
@@ -94,6 +98,8 @@ def test_reload_from_another_working_directory(trained, tmp_path):
     assert torch.equal(load_file(str(out))["actions"], trained["reference"])
 
 
+@pytest.mark.subprocess
+@pytest.mark.libero
 def test_reload_after_backbone_deleted_and_checkpoint_moved(trained, tmp_path, monkeypatch):
     shutil.rmtree(trained["work"] / "my_backbone")
     copy = tmp_path / "copy"

@@ -39,6 +39,8 @@ def trained(tiny_vlm, libero_demo, tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.subprocess
+@pytest.mark.libero
 def test_train_from_scratch_writes_a_loadable_checkpoint(trained):
     model_dir = trained / "checkpoints" / "last" / "pretrained_model"
     for name in ("config.json", "model.safetensors", "train_config.json",
@@ -54,6 +56,8 @@ def test_train_from_scratch_writes_a_loadable_checkpoint(trained):
     assert all(torch.equal(state[k], v) for k, v in weights.items())
 
 
+@pytest.mark.subprocess
+@pytest.mark.libero
 def test_resume_restores_step_and_optimizer_state(trained, tiny_vlm):
     from lerobot.optim.optimizers import load_optimizer_state
 
@@ -81,6 +85,8 @@ def test_resume_restores_step_and_optimizer_state(trained, tiny_vlm):
     assert step["step"] == 4
 
 
+@pytest.mark.subprocess
+@pytest.mark.libero
 def test_fine_tune_from_policy_path(trained, libero_demo, tmp_path):
     model_dir = trained / "checkpoints" / "000003" / "pretrained_model"
     out = tmp_path / "finetune"
@@ -103,6 +109,8 @@ def eval_one_libero_episode(model_dir: Path, out: Path, *extra: str) -> dict:
     return json.loads((out / "eval_info.json").read_text())
 
 
+@pytest.mark.subprocess
+@pytest.mark.libero
 def test_eval_in_libero(trained, tmp_path):
     info = eval_one_libero_episode(trained / "checkpoints" / "last" / "pretrained_model", tmp_path / "eval")
     assert info["overall"]["n_episodes"] == 1
@@ -118,12 +126,16 @@ def trained_three_heads(tiny_vlm, libero_demo, tmp_path_factory) -> Path:
     return out / "checkpoints" / "last" / "pretrained_model"
 
 
+@pytest.mark.subprocess
+@pytest.mark.libero
 @pytest.mark.parametrize("head", ["oft", "pi", "gr00t"])
 def test_eval_three_heads_with_each_inference_head(trained_three_heads, tmp_path, head):
     info = eval_one_libero_episode(trained_three_heads, tmp_path / "eval", f"--policy.inference_head={head}")
     assert info["overall"]["n_episodes"] == 1
 
 
+@pytest.mark.subprocess
+@pytest.mark.libero
 def test_fine_tune_with_a_fresh_head(trained_three_heads, libero_demo, tmp_path):
     out = tmp_path / "fresh_head"
     log = run([str(BIN / "lerobot-train"), f"--policy.path={trained_three_heads}", "--policy.push_to_hub=false",
@@ -138,6 +150,8 @@ def test_fine_tune_with_a_fresh_head(trained_three_heads, libero_demo, tmp_path)
     assert json.loads((tuned_dir / "config.json").read_text())["reset_heads"] is False
 
 
+@pytest.mark.subprocess
+@pytest.mark.libero
 def test_layout_fine_tune_and_eval_emit_native_actions(tiny_vlm, libero_demo, tmp_path):
     out = tmp_path / "layout"
     run(train_args(tiny_vlm, libero_demo, out, steps=2) + ["--policy.action_layout=true", "--policy.embodiment=franka"])
@@ -147,6 +161,8 @@ def test_layout_fine_tune_and_eval_emit_native_actions(tiny_vlm, libero_demo, tm
     assert policy.heads["oft"].mlp[-1].out_features == 20  # predicts the layout; the env got 7 dims
 
 
+@pytest.mark.subprocess
+@pytest.mark.libero
 def test_plot_actions_writes_one_panel_per_dimension(trained, libero_demo, tmp_path):
     from PIL import Image
 
@@ -159,6 +175,8 @@ def test_plot_actions_writes_one_panel_per_dimension(trained, libero_demo, tmp_p
     assert height > 7 * 100 and width > 500  # seven stacked panels
 
 
+@pytest.mark.subprocess
+@pytest.mark.libero
 def test_plot_actions_unknown_episode(trained, libero_demo):
     import subprocess
 

@@ -36,6 +36,8 @@ def columns(dataset: LeRobotDataset, *keys: str) -> list[np.ndarray]:
 
 
 # ---- LIBERO expert ----------------------------------------------------------------------------
+@pytest.mark.subprocess
+@pytest.mark.libero
 def test_libero_expert_puts_the_soup_in_the_basket_within_the_speed_bounds(tmp_path):
     root = tmp_path / "libero"
     log = run([str(BIN / "vlact-record-libero-demo"), str(root), "--episodes", "1", "--max-steps", "260",
@@ -86,6 +88,7 @@ def bimanual(tmp_path_factory) -> Path:
     return root
 
 
+@pytest.mark.subprocess
 def test_bimanual_dataset_follows_the_agilex_conventions(bimanual):
     dataset = load(bimanual, "local/bimanual_demo")
     assert dataset.meta.robot_type == "agilex" and dataset.fps == 50 and dataset.num_episodes == 2
@@ -110,6 +113,7 @@ def test_bimanual_dataset_follows_the_agilex_conventions(bimanual):
     assert tasks[0] != tasks[1] and all(t.strip() for t in tasks)
 
 
+@pytest.mark.subprocess
 def test_bimanual_video_frames_decode_and_move_with_the_arms(bimanual):
     dataset = load(bimanual, "local/bimanual_demo")
     first, later = dataset[0], dataset[25]
@@ -119,6 +123,7 @@ def test_bimanual_video_frames_decode_and_move_with_the_arms(bimanual):
         assert (first[cam] - later[cam]).abs().mean() > 0.01
 
 
+@pytest.mark.subprocess
 def test_bimanual_generator_is_deterministic_and_refuses_to_overwrite(bimanual, tmp_path):
     again = make_bimanual_demo(tmp_path / "again", episodes=2, frames=40)
     other = make_bimanual_demo(tmp_path / "other", episodes=2, frames=40, seed=1)

@@ -6,6 +6,7 @@ import os
 import socket
 import subprocess
 
+import pytest
 import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
@@ -23,6 +24,8 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.subprocess
+@pytest.mark.libero
 def test_accelerate_launch_two_processes_with_freezing_captions_and_three_heads(tiny_vlm, libero_demo, tmp_path):
     captions = write_llava(tmp_path)
     out = tmp_path / "ddp"

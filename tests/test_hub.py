@@ -51,6 +51,8 @@ def train_in_process(args: list[str], monkeypatch) -> None:
     train()
 
 
+@pytest.mark.subprocess
+@pytest.mark.libero
 def test_push_to_hub_round_trip(tiny_vlm, libero_demo, tmp_path, monkeypatch):
     from lerobot.policies.factory import make_pre_post_processors
 
@@ -100,6 +102,8 @@ def test_push_to_hub_round_trip(tiny_vlm, libero_demo, tmp_path, monkeypatch):
     assert torch.equal(post(policy.predict_action_chunk(batch, noise=noise)[:, 0]), actions[0])
 
 
+@pytest.mark.subprocess
+@pytest.mark.libero
 def test_push_without_repo_id_is_refused(tiny_vlm, libero_demo, tmp_path, monkeypatch):
     with pytest.raises(ValueError, match=r"repo_id"):
         train_in_process([

@@ -96,6 +96,8 @@ def backbone_equal(out, state) -> None:
     assert len(imported) == len(backbone) - 1
 
 
+@pytest.mark.subprocess
+@pytest.mark.libero
 def test_import_keeps_the_backbone_exactly_and_lists_unmapped_keys(starvla_run, action_base, tmp_path, libero_demo):
     checkpoint, state = starvla_run
     out = tmp_path / "imported"
@@ -133,6 +135,7 @@ def test_safetensors_checkpoint_imports_the_same(starvla_run, tmp_path):
     backbone_equal(tmp_path / "out", state)
 
 
+@pytest.mark.subprocess
 def test_existing_output_folder_is_left_bit_identical_without_overwrite(starvla_run, tmp_path):
     checkpoint, state = starvla_run
     out = tmp_path / "imported"
@@ -157,6 +160,7 @@ NOT_A_CHECKPOINT = (r"expected a starVLA checkpoint \(steps_<N>_pytorch_model.pt
                     r"\.safetensors file\) of tensors, found a file torch cannot read as one")
 
 
+@pytest.mark.subprocess
 def test_a_pickled_object_is_named_without_suggesting_weights_only_false(tmp_path):
     """torch's own error for this file recommends weights_only=False (running its code)."""
     bad = tmp_path / "steps_100_pytorch_model.pt"

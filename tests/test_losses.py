@@ -170,6 +170,8 @@ def test_inactive_slots_and_cleaned_steps_give_zero_loss_and_zero_gradient(tiny_
     assert torch.isfinite(zero) and zero.item() == 0.0
 
 
+@pytest.mark.subprocess
+@pytest.mark.libero
 def test_lerobot_sample_weighting_trains_vlact(tiny_vlm, libero_demo, tmp_path):
     """Stock lerobot-train with --sample_weighting calls forward(batch, reduction="none")."""
     from factories import BIN, run

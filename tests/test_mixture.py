@@ -119,6 +119,7 @@ def test_a_droid_shaped_video_source_with_three_cameras_builds(tmp_path):
     assert info["report"]["local/droid"]["frames_kept"] == 20
 
 
+@pytest.mark.subprocess
 def test_stock_lerobot_train_pretrains_on_the_mixture_with_three_heads(mixture, tiny_vlm, tmp_path):
     root, _ = mixture
     out = tmp_path / "pretrain"
@@ -194,6 +195,7 @@ def test_an_interrupted_build_leaves_no_root_and_a_rerun_completes(sources, tmp_
     assert (root / "meta" / "vlact_mixture.json").is_file() and not partial_folder(root).exists()
 
 
+@pytest.mark.subprocess
 def test_a_mixture_without_its_metadata_is_refused_by_the_policy(mixture, tmp_path, tiny_vlm):
     import shutil
 

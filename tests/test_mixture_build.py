@@ -118,6 +118,7 @@ def test_the_mixture_keeps_nan_on_unsupervised_slots_through_lerobots_aggregatio
     assert sum(v is None for row in again.to_pylist() for v in row) == int(np.isnan(action).sum())
 
 
+@pytest.mark.subprocess
 def test_stock_lerobot_train_trains_on_the_two_worker_mixture_with_three_heads(built, tiny_vlm, tmp_path):
     _, two, _ = built
     out = tmp_path / "pretrain"
@@ -162,6 +163,7 @@ def test_a_shard_that_raises_leaves_completed_shards_and_the_rerun_gives_the_sam
     assert not work.exists()
 
 
+@pytest.mark.subprocess
 def test_a_killed_build_resumes_where_it_stopped(sources, built, tmp_path, monkeypatch):
     root = tmp_path / "mixture"
     (tmp_path / "mixture.yaml").write_text(yaml.safe_dump(spec(sources, root)))
@@ -260,6 +262,7 @@ exec "$@"
 """
 
 
+@pytest.mark.subprocess
 def test_the_slurm_executor_builds_what_the_local_one_builds(sources, tmp_path):
     fake = tmp_path / "bin"
     fake.mkdir()

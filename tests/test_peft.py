@@ -136,6 +136,8 @@ def lora_run(tiny_vlm, libero_demo, tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.subprocess
+@pytest.mark.libero
 def test_stock_lerobot_train_with_peft_saves_the_adapter_and_the_head(lora_run):
     model_dir = lora_run / "checkpoints" / "last" / "pretrained_model"
     assert not (model_dir / "model.safetensors").exists()
@@ -147,11 +149,15 @@ def test_stock_lerobot_train_with_peft_saves_the_adapter_and_the_head(lora_run):
     assert json.loads((model_dir / "config.json").read_text())["use_peft"] is True
 
 
+@pytest.mark.subprocess
+@pytest.mark.libero
 def test_stock_lerobot_eval_runs_the_lora_checkpoint_in_libero(lora_run, tmp_path):
     info = eval_one_libero_episode(lora_run / "checkpoints" / "last" / "pretrained_model", tmp_path / "eval")
     assert info["overall"]["n_episodes"] == 1
 
 
+@pytest.mark.subprocess
+@pytest.mark.libero
 def test_resume_continues_a_lora_run(lora_run):
     config = lora_run / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
     log = run([str(BIN / "lerobot-train"), "--resume=true", f"--config_path={config}", "--steps=4", "--save_freq=4"])

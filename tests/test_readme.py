@@ -27,6 +27,7 @@ def code_blocks() -> list[str]:
     return re.findall(r"```(\w*)\n(.*?)```", README, re.S)
 
 
+@pytest.mark.libero
 def test_the_readme_shows_only_the_two_commands_and_the_recipe():
     blocks = code_blocks()
     assert [lang for lang, _ in blocks] == ["bash", "bash"]
@@ -50,6 +51,7 @@ def demo(tmp_path_factory) -> Path:
     return work
 
 
+@pytest.mark.subprocess
 def test_demo_runs_every_recipe_command_and_prints_a_summary(demo):
     output = (demo / "demo_output.txt").read_text()
     recipe = run_recipe.recipe_commands(REPO / "README.md")
@@ -63,6 +65,7 @@ def test_demo_runs_every_recipe_command_and_prints_a_summary(demo):
     assert "local/libero_demo:" in summary and "local/bimanual_demo:" in summary and "success" in summary
 
 
+@pytest.mark.subprocess
 def test_demo_pretraining_trains_three_heads_with_captions_and_resumes(demo):
     logs = demo / "outputs" / "demo" / "logs"
     resumed = (logs / "06_resume.log").read_text()
@@ -74,6 +77,7 @@ def test_demo_pretraining_trains_three_heads_with_captions_and_resumes(demo):
     assert saved["policy"]["freeze_llm_layers"] == 0.5 and saved["policy"]["caption_data"]
 
 
+@pytest.mark.subprocess
 def test_demo_fine_tuning_takes_the_papers_defaults_and_says_so(demo):
     from lerobot_vlact import VLActPolicy
 

@@ -61,6 +61,7 @@ def pretrained(tiny_vlm, data) -> Path:
     return out
 
 
+@pytest.mark.subprocess
 def test_the_checkpoint_records_its_pretraining_and_offers_fine_tuning_defaults(pretrained):
     model = pretrained / "checkpoints" / "last" / "pretrained_model"
     config = json.loads((model / "config.json").read_text())
@@ -72,6 +73,7 @@ def test_the_checkpoint_records_its_pretraining_and_offers_fine_tuning_defaults(
     assert run_config["freeze_vision_encoder"] is True and run_config["caption_data"] is not None
 
 
+@pytest.mark.subprocess
 def test_resume_restores_freezing_captions_and_both_learning_rate_groups(pretrained):
     config = pretrained / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
     log = run([str(BIN / "lerobot-train"), "--resume=true", f"--config_path={config}", "--steps=3", "--save_freq=3"])
@@ -86,6 +88,7 @@ def test_resume_restores_freezing_captions_and_both_learning_rate_groups(pretrai
     assert int(learnable.split("=")[1].split()[0]) < 0.8 * int(total.split("=")[1].split()[0])  # still frozen
 
 
+@pytest.mark.subprocess
 def test_readme_fine_tune_command_on_a_native_robot_dataset(pretrained, data, tmp_path):
     from lerobot.policies.factory import make_pre_post_processors
 
@@ -116,6 +119,7 @@ def test_readme_fine_tune_command_on_a_native_robot_dataset(pretrained, data, tm
     assert action.shape == (1, 7) and torch.isfinite(action).all()
 
 
+@pytest.mark.subprocess
 def test_finetune_libero_recipe_file_from_the_pretrained_backbone(pretrained, tiny_vlm, data, tmp_path):
     model = pretrained / "checkpoints" / "last" / "pretrained_model"
     out = tmp_path / "libero"
@@ -129,6 +133,7 @@ def test_finetune_libero_recipe_file_from_the_pretrained_backbone(pretrained, ti
     assert config["embodiment"] == "franka_libero" and config["dataset_fps"] == 10.0
 
 
+@pytest.mark.subprocess
 def test_finetune_robotwin_recipe_file_from_the_pretrained_backbone(pretrained, tiny_vlm, tmp_path):
     model = pretrained / "checkpoints" / "last" / "pretrained_model"
     bimanual = agilex_like(tmp_path / "bimanual", tasks=("stack the cups",), steps=40)
@@ -141,6 +146,7 @@ def test_finetune_robotwin_recipe_file_from_the_pretrained_backbone(pretrained, 
     assert config["chunk_size"] == 32 and config["embodiment"] == "agilex"
 
 
+@pytest.mark.subprocess
 def test_a_pretraining_setting_given_again_on_the_command_line_is_kept(pretrained):
     """`--policy.path` with `--policy.freeze_llm_layers=0.5`: the run keeps it and says so."""
     from lerobot.configs.policies import PreTrainedConfig

@@ -33,6 +33,7 @@ def train(tiny_vlm, data, out, *extra):
             "--batch_size=4", "--num_workers=0", "--save_freq=2", "--log_freq=1", "--wandb.enable=false", *extra]
 
 
+@pytest.mark.subprocess
 def test_nan_actions_are_refused_before_the_first_step(tiny_vlm, nan_dataset, tmp_path):
     result = subprocess.run(train(tiny_vlm, nan_dataset, tmp_path / "run"), env=ENV, capture_output=True, text=True,
                             timeout=600)
@@ -42,6 +43,7 @@ def test_nan_actions_are_refused_before_the_first_step(tiny_vlm, nan_dataset, tm
     assert not (tmp_path / "run" / "checkpoints").exists()
 
 
+@pytest.mark.subprocess
 def test_nan_actions_mask_trains_with_a_finite_loss(tiny_vlm, nan_dataset, tmp_path):
     log = run(train(tiny_vlm, nan_dataset, tmp_path / "run", "--policy.nan_actions=mask"))
     assert "frames of 'action' hold NaN/inf; those steps get no loss" in log
@@ -76,6 +78,7 @@ def test_a_checkpoint_with_non_finite_weights_is_never_written(tiny_vlm, tmp_pat
     assert not (tmp_path / "ckpt" / "model.safetensors").exists() and not (tmp_path / "ckpt" / "config.json").exists()
 
 
+@pytest.mark.subprocess
 def test_a_mixture_build_interrupted_three_times_leaves_no_root_and_a_rerun_completes(tmp_path):
     import signal
     import time

@@ -20,6 +20,7 @@ def user_model(tmp_path):
     return folder
 
 
+@pytest.mark.subprocess
 def test_existing_folder_is_left_bit_identical_without_overwrite(user_model):
     before = folder_digest(user_model)
     result = subprocess.run([str(BIN / "vlact-make-tiny-backbone"), str(user_model)], env=ENV,

@@ -21,6 +21,7 @@ def torchcodec_loads() -> bool:
     return python("import torchcodec").returncode == 0
 
 
+@pytest.mark.subprocess
 def test_lerobot_dataset_import_through_the_plugin_prints_no_traceback(torchcodec_loads):
     result = python(f"import lerobot_policy_vlact; import lerobot.datasets.lerobot_dataset; {PROBE}")
     assert result.returncode == 0, result.stderr[-3000:]
@@ -31,6 +32,7 @@ def test_lerobot_dataset_import_through_the_plugin_prints_no_traceback(torchcode
         assert "Traceback" in bare.stderr and bare.stdout.split()[-1] == "pyav"
 
 
+@pytest.mark.subprocess
 def test_video_dataset_decodes_with_the_default_backend(tmp_path, torchcodec_loads):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
