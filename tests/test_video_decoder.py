@@ -1,4 +1,6 @@
-"""Video decoding through the plugin: no torchcodec traceback where FFmpeg is missing, pyav decodes."""
+"""Video decoding through the plugin: where FFmpeg is missing, LeRobot's torchcodec fallback warning is one
+line and pyav decodes; the plugin leaves torchcodec's import state (`sys.modules`) to Python, so `datasets`,
+which checks `"torchcodec" in sys.modules`, works whichever of the two is imported first."""
 
 from __future__ import annotations
 
@@ -21,14 +23,42 @@ def torchcodec_loads() -> bool:
     return python("import torchcodec").returncode == 0
 
 
-def test_lerobot_dataset_import_through_the_plugin_prints_no_traceback(torchcodec_loads):
+def test_lerobot_picks_its_decoder_with_a_one_line_warning_through_the_plugin(torchcodec_loads):
     result = python(f"import lerobot_policy_vlact; import lerobot.datasets.lerobot_dataset; {PROBE}")
     assert result.returncode == 0, result.stderr[-3000:]
     assert "Traceback" not in result.stderr and "libtorchcodec" not in result.stderr, result.stderr[-3000:]
     assert result.stdout.split()[-1] == ("torchcodec" if torchcodec_loads else "pyav")
     if not torchcodec_loads:  # this machine lacks FFmpeg's shared libraries: LeRobot alone prints the traceback
+        said = [line for line in result.stderr.splitlines() if "torchcodec" in line]
+        assert len(said) == 1 and "cannot be loaded" in said[0] and "pyav" in said[0], result.stderr[-3000:]
         bare = python(PROBE)
         assert "Traceback" in bare.stderr and bare.stdout.split()[-1] == "pyav"
+
+
+# `datasets.features.features._cast_to_python_objects` (behind `cast_to_python_objects`, which
+# `Dataset.from_dict` and LeRobot's `save_episode` go through) imports `torchcodec.decoders` whenever
+# `datasets.config.TORCHCODEC_AVAILABLE and "torchcodec" in sys.modules`.
+DATASETS_PATH = (
+    "import sys, datasets, lerobot_vlact; from datasets import config; "
+    "from datasets.features.features import cast_to_python_objects; "
+    "print(sys.modules.get('torchcodec', 'absent') is not None, config.TORCHCODEC_AVAILABLE); "
+    "print(cast_to_python_objects({'stats': [[0.5, 0.25]]})); "
+    "print(datasets.Dataset.from_dict({'stats': [[0.5, 0.25]]}).to_dict())"
+)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("first", ["datasets", "lerobot_vlact"])
+def test_datasets_casts_and_builds_after_the_plugin_is_imported(first):
+    bare = python("from datasets import config; print(config.TORCHCODEC_AVAILABLE)")
+    assert bare.returncode == 0, bare.stderr[-3000:]
+    result = python(f"import {first}; {DATASETS_PATH}")
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert result.stdout.splitlines()[-3:] == [
+        f"True {bare.stdout.split()[-1]}",  # no None entry; datasets sees torchcodec as it does without the plugin
+        "{'stats': [[0.5, 0.25]]}",
+        "{'stats': [[0.5, 0.25]]}",
+    ]
 
 
 def test_video_dataset_decodes_with_the_default_backend(tmp_path, torchcodec_loads):
