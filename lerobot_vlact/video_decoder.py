@@ -1,37 +1,39 @@
-"""Where torchcodec cannot load FFmpeg, LeRobot is told up front that it is absent.
+"""LeRobot's torchcodec fallback warning, cut to one line; the import state stays Python's.
 
 LeRobot 0.6.1 picks its video decoder in `lerobot.utils.import_utils.get_safe_default_video_backend`
-every time a `DatasetConfig` or `LeRobotDataset` is made without `video_backend`: it imports
-torchcodec, and on a machine without FFmpeg's shared libraries that import fails with a ~100-line
-traceback, which LeRobot logs before it falls back to pyav. Importing the plugin tries torchcodec
-once, quietly; if it cannot load, `sys.modules["torchcodec"] = None` marks it as not installed
-(Python's own way to block an import), so LeRobot takes its one-line "not available" branch and
-decodes with pyav. Where torchcodec loads, nothing changes.
+each time a `DatasetConfig` or `LeRobotDataset` is made without `video_backend`: it imports
+torchcodec, and on a machine without FFmpeg's shared libraries that import fails, so LeRobot logs
+a warning holding the whole ~100-line import error, then decodes with pyav. Importing the plugin
+adds a filter to that one logger (`lerobot.utils.import_utils`) that cuts this warning to its last
+sentence; LeRobot still makes the choice and still retries torchcodec each time, as without the
+plugin. Nothing is put in `sys.modules` (a failed import leaves no `torchcodec` entry there), so
+`datasets`, which imports `torchcodec.decoders` when `"torchcodec" in sys.modules`, sees the
+machine as it is. Where torchcodec loads, LeRobot logs nothing and nothing changes.
 """
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
 import logging
-import sys
 
-logger = logging.getLogger(__name__)
+LEROBOT_LOGGER = "lerobot.utils.import_utils"  # where get_safe_default_video_backend logs
+FALLBACK = "'torchcodec' is installed but cannot be loaded (see the error above)."
+SHORT = ("'torchcodec' is installed but cannot be loaded ({lines}-line import error left out; "
+         "`python -c \"import torchcodec\"` prints it).")
 
 
-def hide_unloadable_torchcodec() -> bool:
-    """True when torchcodec is installed but cannot load (it is then hidden from every import)."""
-    if sys.modules.get("torchcodec", False) is None:
-        return True  # hidden already
-    if importlib.util.find_spec("torchcodec") is None:
-        return False
-    try:
-        importlib.import_module("torchcodec")
-        return False
-    except (ImportError, OSError, RuntimeError) as error:  # the three LeRobot's probe catches
-        first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        logger.debug("torchcodec cannot load (%s); LeRobot decodes videos with pyav", first_line)
-        for name in [m for m in sys.modules if m.startswith("torchcodec.")]:
-            del sys.modules[name]  # half-imported submodules of the failed import
-        sys.modules["torchcodec"] = None
+class OneLineTorchcodecFallback(logging.Filter):
+    """Cuts LeRobot's "error, then fallback sentence" torchcodec warning to the sentence, in one line."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        message = record.getMessage()
+        *error, last = message.splitlines() or [""]
+        if error and last.startswith(FALLBACK):
+            record.msg, record.args = last.replace(FALLBACK, SHORT.format(lines=len(error))), ()
         return True
+
+
+def shorten_torchcodec_fallback_warning() -> None:
+    """Adds the filter to LeRobot's import_utils logger once (importing the plugin again adds none)."""
+    logger = logging.getLogger(LEROBOT_LOGGER)
+    if not any(isinstance(existing, OneLineTorchcodecFallback) for existing in logger.filters):
+        logger.addFilter(OneLineTorchcodecFallback())

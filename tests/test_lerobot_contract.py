@@ -1,11 +1,9 @@
-"""The contracts LeRobot 0.6.1's own generic policy tests (tests/policies/test_policies.py) check for
-every built-in policy, checked here for `vlact`: class lookup by name with a config annotation
-LeRobot can `issubclass` against, construction from a dataset's features, exact save/load, and
-saving a pre-gathered (FSDP-style) state dict as one safetensors file."""
+"""Contracts of LeRobot 0.6.1's generic policy tests (tests/policies/test_policies.py) checked for `vlact`
+at test sizes: construction from a recorded dataset's features, exact save/load, and saving a
+pre-gathered (FSDP-style) state dict as one safetensors file. The tests LeRobot runs at each policy's
+defaults (class lookup by name included) are in test_lerobot_generic_policy.py."""
 
 from __future__ import annotations
-
-import inspect
 
 import numpy as np
 import pytest
@@ -43,14 +41,6 @@ def configured(tiny_vlm, features):
     config.output_features = {k: f for k, f in features.items() if f.type is FeatureType.ACTION}
     config.input_features = {k: f for k, f in features.items() if k not in config.output_features}
     return config
-
-
-def test_policy_and_config_classes_are_found_by_name():
-    policy_cls = get_policy_class("vlact")
-    config = make_policy_config("vlact")
-    assert policy_cls.name == "vlact"
-    annotation = inspect.signature(policy_cls.__init__).parameters["config"].annotation
-    assert isinstance(annotation, type) and issubclass(config.__class__, annotation)
 
 
 def test_construction_from_dataset_features_and_exact_save_load(tiny_vlm, dataset_features, tmp_path):

@@ -63,7 +63,8 @@ def test_get_policy_and_config_classes():
     config = make_policy_config("vlact")
     assert policy_cls.name == "vlact"
     assert type(config).__name__ == "VLActConfig"
-    assert issubclass(config.__class__, inspect.signature(policy_cls.__init__).parameters["config"].annotation)
+    annotation = inspect.signature(policy_cls.__init__).parameters["config"].annotation
+    assert isinstance(annotation, type) and issubclass(config.__class__, annotation)
 
 
 def test_policy_defaults(dummy_dataset_metadata, tiny_vlm):

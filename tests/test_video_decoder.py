@@ -4,12 +4,15 @@ which checks `"torchcodec" in sys.modules`, works whichever of the two is import
 
 from __future__ import annotations
 
+import logging
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 from factories import ENV
+
+from lerobot_vlact.video_decoder import LEROBOT_LOGGER, OneLineTorchcodecFallback, shorten_torchcodec_fallback_warning
 
 PROBE = "from lerobot.configs.default import DatasetConfig; print(DatasetConfig(repo_id='local/x').video_backend)"
 
@@ -33,6 +36,24 @@ def test_lerobot_picks_its_decoder_with_a_one_line_warning_through_the_plugin(to
         assert len(said) == 1 and "cannot be loaded" in said[0] and "pyav" in said[0], result.stderr[-3000:]
         bare = python(PROBE)
         assert "Traceback" in bare.stderr and bare.stdout.split()[-1] == "pyav"
+
+
+def warning(message: str) -> logging.LogRecord:
+    return logging.LogRecord(LEROBOT_LOGGER, logging.WARNING, "import_utils.py", 78, message, (), None)
+
+
+def test_only_lerobots_error_then_fallback_warning_is_cut_to_one_line():
+    cut = warning("Could not load libtorchcodec. Likely causes:\n  1. FFmpeg is not installed\n"
+                  "'torchcodec' is installed but cannot be loaded (see the error above). "
+                  "Falling back to 'pyav' as a default decoder.")
+    assert OneLineTorchcodecFallback().filter(cut)
+    assert cut.getMessage() == ("'torchcodec' is installed but cannot be loaded (2-line import error left out; "
+                                "`python -c \"import torchcodec\"` prints it). Falling back to 'pyav' as a default decoder.")
+    other = "'torchcodec' is not available in your platform, falling back to 'pyav' as a default decoder"
+    kept = warning(other)
+    assert OneLineTorchcodecFallback().filter(kept) and kept.getMessage() == other
+    shorten_torchcodec_fallback_warning()  # the plugin did it once at import already
+    assert sum(isinstance(f, OneLineTorchcodecFallback) for f in logging.getLogger(LEROBOT_LOGGER).filters) == 1
 
 
 # `datasets.features.features._cast_to_python_objects` (behind `cast_to_python_objects`, which
