@@ -8,7 +8,9 @@ the embodiment (`lerobot_vlact.embodiments`); this module only decides validity 
   in any component is masked: in the layout that is |value| > 1 on an eef slot, because the
   layout divides the per-second velocity by exactly those limits. Units must be physical:
   each source declares its conversion (`units`), see docs/layout.md;
-- a step with an absolute joint angle outside [-2pi, 2pi] (in radians) is masked;
+- a step with an absolute joint angle outside [-2pi, 2pi] (in radians) is masked; the others are
+  wrapped to [-pi, pi) by the layout, and the frames with a joint outside [-pi, pi] are counted
+  (`frames_with_joints_outside_pi`, data for the report: nothing else is dropped or changed);
 - a step whose gripper value is an extreme outlier for its source is masked (see `GripperFit`);
 - a step with a non-finite native value is masked;
 - a sample whose chunk has more than half of its steps masked is discarded.
@@ -74,7 +76,8 @@ class GripperFit:
 def clean_episode(native: np.ndarray, embodiment: Embodiment, fps: float, chunk_size: int,
                   gripper: GripperFit | None) -> tuple[np.ndarray, np.ndarray, Counter]:
     """(T, d) native actions -> (T, 20) layout (NaN where unsupervised), (T,) sample-valid flags and
-    counts: steps each rule masked, frames each rule alone would discard, frames discarded."""
+    counts: steps each rule masked, frames each rule alone would discard, frames discarded, frames
+    with a joint outside [-pi, pi] radians."""
     if gripper is not None:
         embodiment = embodiment.with_overrides(f"embodiment '{embodiment.name}'", gripper_range=gripper.gripper_range)
     native = np.asarray(native, dtype=np.float64)
@@ -82,15 +85,16 @@ def clean_episode(native: np.ndarray, embodiment: Embodiment, fps: float, chunk_
     slots = np.array(embodiment.slots)
     layout = embodiment.to_layout(torch.from_numpy(np.nan_to_num(native)), fps).numpy()
     units = np.array(embodiment.units or (1.0,) * embodiment.action_dim)
+    joint_radians = np.abs(native[:, kinds == "joint"] * units[kinds == "joint"])  # NaN compares False
     masks = {
         "nonfinite": ~np.isfinite(native).all(1),
         "eef_velocity": (np.abs(layout[:, [s for s in slots if SLOT_KIND[s] == "eef"]]) > 1.0).any(1),
-        "joint_range": (np.abs(native[:, kinds == "joint"] * units[kinds == "joint"]) > JOINT_LIMIT).any(1),
+        "joint_range": (joint_radians > JOINT_LIMIT).any(1),
         "gripper_outlier": np.zeros(len(native), dtype=bool) if gripper is None else (
             (native[:, kinds == "gripper"] < gripper.fence_low) | (native[:, kinds == "gripper"] > gripper.fence_high)
         ).any(1),
     }
-    counts: Counter = Counter()
+    counts: Counter = Counter({"frames_with_joints_outside_pi": int((joint_radians > math.pi).any(1).sum())})
     invalid = np.zeros(len(native), dtype=bool)
     for rule in RULES:
         counts[f"steps_masked_{rule}"] += int((masks[rule] & ~invalid).sum())

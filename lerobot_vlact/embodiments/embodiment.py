@@ -3,8 +3,9 @@
 `slots[i]` is the layout slot of native dim i and `kinds[i]` its kind, which must be the slot's
 kind (see `layout`). `units[i]` converts native dim i to physical units: radians for joints,
 metres or radians per step for delta end-effector dims (default 1: already physical). Grippers
-map `gripper_range = (open, closed)` native values to 0 and 1. `to_layout` and `from_layout`
-are exact inverses (joint angles come back wrapped). A new robot is a YAML/JSON file with these
+map `gripper_range = (open, closed)` native values to 0 and 1. `from_layout` inverts `to_layout`
+exactly on eef and gripper dims; a joint comes back as the equivalent angle nearest a reference
+(see `layout.layout_to_native` and docs/layout.md). A new robot is a YAML/JSON file with these
 fields (see configs/embodiments/ and docs/layout.md).
 """
 
@@ -16,7 +17,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from .layout import KINDS, LAYOUT_DIM, SLOT_KIND, affine_coefficients, wrap_angle
+from .layout import KINDS, LAYOUT_DIM, SLOT_KIND, affine_coefficients, layout_to_native, wrap_angle
 
 FIELDS = ("name", "slots", "kinds", "gripper_range", "units", "aliases")
 
@@ -106,13 +107,18 @@ class Embodiment:
         layout[..., list(self.slots)] = values
         return layout
 
-    def from_layout(self, layout: torch.Tensor, fps: float | None = None) -> torch.Tensor:
-        """(..., 20) layout -> (..., action_dim) native."""
+    def from_layout(self, layout: torch.Tensor, fps: float | None = None,
+                    reference: torch.Tensor | None = None) -> torch.Tensor:
+        """(..., 20) layout -> (..., action_dim) native. Each joint is the equivalent angle nearest
+        `reference` ((..., action_dim) or (action_dim,) native values; None: 0, so [-pi, pi) radians)."""
         scale, offset = (c.to(layout.device, layout.dtype) for c in self.coefficients(fps))
         joints = torch.tensor([k == "joint" for k in self.kinds], device=layout.device)
-        picked = layout[..., list(self.slots)]
-        picked = torch.where(joints, wrap_angle(picked), picked)
-        return (picked - offset) / scale
+        if reference is not None:
+            reference = torch.as_tensor(reference, dtype=layout.dtype, device=layout.device)
+            if reference.shape[-1:] != (self.action_dim,):
+                raise ValueError(f"embodiment '{self.name}': reference: expected {self.action_dim} native values per "
+                                 f"sample, found shape {tuple(reference.shape)}")
+        return layout_to_native(layout[..., list(self.slots)], scale, offset, joints, reference)
 
     # ---- (de)serialisation -------------------------------------------------------------------
     def spec(self) -> dict:

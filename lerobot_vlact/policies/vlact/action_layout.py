@@ -4,7 +4,9 @@ It holds the embodiment table (a mixture's, or the one robot being fine-tuned), 
 embodiment, the per-embodiment masks and loss weights as device buffers, and turns
 - a training batch into `ActionTargets` (actions, validity, per-sample weights, periodic mask,
   embodiment ids) without a host sync;
-- a predicted chunk back into the acting embodiment's native actions.
+- a predicted chunk back into the acting embodiment's native actions, each joint the equivalent
+  angle nearest its reference: the current raw joint state where the state holds that joint,
+  else the centre of the training data's action range (see `joint_references`, docs/layout.md).
 
 Three modes:
 - native: the heads predict the dataset's own action dims (no layout);
@@ -18,11 +20,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-from lerobot.utils.constants import ACTION
+from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor, nn
 
 from lerobot_vlact.data.mixture_format import EMBODIMENT_COLUMN, WEIGHT_COLUMN
 from lerobot_vlact.embodiments import LAYOUT_DIM, Embodiment, get_embodiment, wrap_angle
+from lerobot_vlact.embodiments.layout import layout_to_native
 from lerobot_vlact.processors.prompt import EMBODIMENT_INDEX_KEY
 
 
@@ -87,6 +90,28 @@ class ActionLayout(nn.Module):
             self.register_buffer("acting_scale", scale.float(), persistent=False)
             self.register_buffer("acting_offset", offset.float(), persistent=False)
             self.register_buffer("acting_joints", torch.tensor([k == "joint" for k in self.acting.kinds]), persistent=False)
+            self.joint_references(config)
+
+    def joint_references(self, config) -> None:
+        """Buffers of the acting embodiment's joint references: `acting_centre` (d,) native values and,
+        for joints whose state dim is known, `acting_state_index` (d,) into the raw state."""
+        dim, name = self.acting.action_dim, self.acting.name
+        centre, index = config.action_range_centre, config.action_state_index
+        for flag, values in (("action_range_centre", centre), ("action_state_index", index)):
+            if values is not None and len(values) != dim:
+                raise ValueError(f"--policy.{flag}: expected {dim} values (one per native action dim of '{name}'), "
+                                 f"found {len(values)}")
+        state = config.input_features.get(OBS_STATE)
+        self.state_dim = state.shape[0] if state is not None else 0
+        index = list(index or [-1] * dim)
+        if any(not isinstance(i, int) or not -1 <= i < self.state_dim for i in index):
+            raise ValueError(f"--policy.action_state_index: expected indices into the {self.state_dim}-dim "
+                             f"'{OBS_STATE}' or -1, found {index}")
+        self.register_buffer("acting_centre", torch.tensor(centre or [0.0] * dim, dtype=torch.float32), persistent=False)
+        from_state = [i >= 0 and kind == "joint" for i, kind in zip(index, self.acting.kinds)]
+        self.state_referenced = any(from_state)  # host flag: no state read when no joint has a state dim
+        self.register_buffer("acting_state_index", torch.tensor([max(i, 0) for i in index]), persistent=False)
+        self.register_buffer("acting_from_state", torch.tensor(from_state), persistent=False)
 
     def _loss_weights(self, weights: dict[str, float]) -> Tensor:
         """(E,) per-embodiment loss weights; a name that matches no embodiment is an error."""
@@ -141,13 +166,22 @@ class ActionLayout(nn.Module):
     def inference_ids(self, batch_size: int, device) -> Tensor:
         return torch.full((batch_size,), self.acting_index or 0, dtype=torch.long, device=device)
 
-    def to_native(self, chunk: Tensor) -> Tensor:
-        """(B, T, D) predictions -> (B, T, native dims) of the acting embodiment (native mode: as is)."""
+    def to_native(self, chunk: Tensor, raw_state: Tensor | None = None) -> Tensor:
+        """(B, T, D) predictions -> (B, T, native dims) of the acting embodiment (native mode: as is).
+        Each joint is the equivalent angle nearest the sample's raw state of that joint ((B, S), when
+        given, finite and mapped by `action_state_index`), else nearest `action_range_centre`."""
         if self.mode == "native" or self.acting is None:
             return chunk
         picked = chunk.index_select(-1, self.acting_slots)
-        picked = torch.where(self.acting_joints, wrap_angle(picked), picked)
-        return (picked - self.acting_offset) / self.acting_scale
+        reference = self.acting_centre
+        if raw_state is not None and self.state_referenced:
+            state = torch.as_tensor(raw_state, device=chunk.device, dtype=chunk.dtype)
+            if tuple(state.shape) != (chunk.shape[0], self.state_dim):
+                raise ValueError(f"raw '{OBS_STATE}': expected ({chunk.shape[0]}, {self.state_dim}) (batch, the "
+                                 f"policy's state width), found {tuple(state.shape)}")
+            current = state.index_select(-1, self.acting_state_index)
+            reference = torch.where(self.acting_from_state & torch.isfinite(current), current, reference)[:, None, :]
+        return layout_to_native(picked, self.acting_scale, self.acting_offset, self.acting_joints, reference)
 
     def prompt_names(self, batch: dict, batch_size: int) -> list[str]:
         """Each sample's embodiment name for its prompt (host values only: no device sync)."""

@@ -118,6 +118,14 @@ class VLActConfig(PreTrainedConfig):
             (see policies/vlact/compile.py).
         peft_vision_tower: with `lerobot-train --peft.*`, the default LoRA targets also cover the
             vision tower's attention and MLP projections (default: the LLM's only).
+        action_range_centre: per native action dim, the centre of the training data's action
+            (min + max) / 2, in native units (filled by a layout training run on a robot's dataset;
+            leave unset). A predicted joint comes back as the equivalent angle nearest it when the
+            state gives no reference (docs/layout.md).
+        action_state_index: per native action dim, the index of the same joint in
+            `observation.state` (matching feature names; without names, the same index when
+            state and action have the same width), -1 where none (filled like
+            action_range_centre). The current joint state is then the reference.
     """
 
     # Backbone.
@@ -205,6 +213,11 @@ class VLActConfig(PreTrainedConfig):
     compile_model: bool = False
     compile_mode: str = "default"
     peft_vision_tower: bool = False
+
+    # Native joint references: which turn a predicted joint angle comes back in (filled by the
+    # training run from its dataset, like dataset_fps; see training_start.joint_references).
+    action_range_centre: list[float] | None = None
+    action_state_index: list[int] | None = None
 
     trained_with: dict | None = None
 

@@ -26,6 +26,7 @@ from torch import Tensor, nn
 from lerobot_vlact.data.caption_checkpoint import restore_caption_state, save_caption_state
 from lerobot_vlact.data.caption_stream import CaptionStream, build_caption_stream
 from lerobot_vlact.processors.prompt import PROMPT_KEY
+from lerobot_vlact.processors.raw_state import RAW_STATE_KEY
 from lerobot_vlact.prompt_text import format_prompt
 
 from .action_layout import ActionLayout, ActionTargets
@@ -229,8 +230,9 @@ class VLActPolicy(PreTrainedPolicy):
         execution_horizon: int | None = None,
     ) -> Tensor:
         """(B, chunk_size, native action dims) normalised actions from the inference head (in layout
-        mode mapped back from the 20 slots to the acting embodiment); one backbone pass, and no host
-        sync between it and the returned chunk.
+        mode mapped back from the 20 slots to the acting embodiment, each joint the equivalent angle
+        nearest the raw state the preprocessor kept, else the training data's range: see
+        `ActionLayout.to_native`); one backbone pass, and no host sync between it and the returned chunk.
 
         Real-time chunking (flow heads, with `rtc_config`): `prev_chunk_left_over` (T, A) or
         (B, T, A), the previous chunk's unexecuted actions as this method returned them, steers
@@ -248,7 +250,7 @@ class VLActPolicy(PreTrainedPolicy):
             z, z_mask = self._encode(batch)
             sample_kwargs = {"guidance": guidance} if guidance is not None else {}
             chunk = head.sample(z, z_mask, extras, noise=noise, **sample_kwargs).float()
-        return self.layout.to_native(chunk)
+        return self.layout.to_native(chunk, batch.get(RAW_STATE_KEY))
 
     @torch.no_grad()
     def select_action(self, batch: dict, **kwargs) -> Tensor:

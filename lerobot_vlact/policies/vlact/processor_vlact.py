@@ -1,6 +1,6 @@
 """`make_vlact_pre_post_processors`: LeRobot's stock steps around VLAct's own.
 
-pre:  rename -> batch dim -> check images -> prompt -> normalize -> device
+pre:  rename -> batch dim -> check images -> prompt -> raw state -> normalize -> device
 post: unnormalize -> cpu
 (The policy resizes images to its `image_size` on the device and applies the 20-dim action
 layout from its config, see `action_layout`: saved steps hold nothing that fine-tuning changes.)
@@ -18,6 +18,7 @@ from lerobot.processor import make_default_policy_processor_steps, make_policy_p
 
 from lerobot_vlact.processors.inputs import VLActCheckInputsStep
 from lerobot_vlact.processors.prompt import VLActPromptStep
+from lerobot_vlact.processors.raw_state import VLActRawStateStep
 
 from .configuration_vlact import VLActConfig
 
@@ -76,6 +77,7 @@ def make_vlact_pre_post_processors(
         steps.add_batch_dim,
         VLActCheckInputsStep(),
         VLActPromptStep(),
+        VLActRawStateStep(),
         steps.normalize,
         steps.to_device,
     ]

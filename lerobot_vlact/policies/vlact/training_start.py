@@ -1,7 +1,8 @@
 """What the policy settles when a training run starts: LeRobot passes the dataset's metadata.
 
 The dataset, not the checkpoint, decides the data-dependent fields: the mixture's embodiment
-table (or none), the control rate, the state width and, when unset, the robot name. A run started
+table (or none), the control rate, the state width, the native joint references (see
+`_adopt_joint_references`) and, when unset, the robot name. A run started
 from a checkpoint with `--policy.path` also reports the pre-training-only settings it does not
 inherit (see `PRETRAINING_ONLY`): each change is one log line, and each can be set again on the
 command line.
@@ -10,7 +11,9 @@ command line.
 from __future__ import annotations
 
 import logging
+import math
 
+import numpy as np
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.utils.constants import ACTION, OBS_STATE
 
@@ -53,7 +56,47 @@ def adopt_dataset(config, dataset_meta) -> list[str]:
             _finite_action_statistics(dataset_meta, root)
         if table:
             check_embodiment_ids(root, len(table))
+    changes += _adopt_joint_references(config, dataset_meta, robot=config.action_layout and not table)
     return changes
+
+
+def _adopt_joint_references(config, dataset_meta, robot: bool) -> list[str]:
+    """A robot's layout run records per native action dim the centre of its action range and the
+    state dim of the same joint (see docs/layout.md); other runs record none (mixture actions are
+    layout values already, native ones are never wrapped)."""
+    features = getattr(dataset_meta, "features", {}) or {}
+    stats = (getattr(dataset_meta, "stats", None) or {}).get(ACTION, {})
+    centre = index = None
+    if robot and ACTION in features and "min" in stats and "max" in stats:
+        low, high = (np.asarray(stats[k], dtype=np.float64).reshape(-1) for k in ("min", "max"))
+        centre = [float(c) if math.isfinite(c) else 0.0 for c in (low + high) / 2]
+    if robot and ACTION in features and OBS_STATE in features:
+        index = state_index_of_actions(features[ACTION], features[OBS_STATE])
+    changes = [f"{key} {before} -> {after} (from the dataset)"
+               for key, before, after in (("action_range_centre", config.action_range_centre, centre),
+                                          ("action_state_index", config.action_state_index, index))
+               if before is not None and before != after]
+    config.action_range_centre, config.action_state_index = centre, index
+    return changes
+
+
+def _flat_names(spec: dict) -> list[str] | None:
+    """A feature's per-dim names: a list, or a dict holding one list (older LeRobot datasets)."""
+    names = spec.get("names")
+    if isinstance(names, dict) and len(names) == 1:
+        names = next(iter(names.values()))
+    width = int(np.prod(spec["shape"]))
+    return list(names) if isinstance(names, (list, tuple)) and len(names) == width else None
+
+
+def state_index_of_actions(action: dict, state: dict) -> list[int]:
+    """Per action dim, the state dim of the same name; without names on either side, the same index
+    when the widths match; -1 where no state dim corresponds."""
+    action_names, state_names = _flat_names(action), _flat_names(state)
+    action_dim, state_dim = int(np.prod(action["shape"])), int(np.prod(state["shape"]))
+    if action_names is not None and state_names is not None:
+        return [state_names.index(n) if n in state_names else -1 for n in action_names]
+    return list(range(action_dim)) if action_dim == state_dim else [-1] * action_dim
 
 
 def _finite_action_statistics(dataset_meta, root) -> None:
