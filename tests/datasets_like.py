@@ -8,6 +8,8 @@
   gripper, right 6, right gripper), wrist rolls near +-pi, grippers 1 open / 0 closed, three
   cameras cam_high / cam_left_wrist / cam_right_wrist, video-backed.
 - DROID: three cameras at 180x320, video-backed, 15 fps, delta EEF in metres / radians per step.
+- SO-100-style arms (lerobot/svla_so100_*): absolute joint positions in degrees, action and state
+  named per motor (`shoulder_pan.pos`, ...), 30 fps; a joint may run past 180 degrees.
 """
 
 from __future__ import annotations
@@ -57,13 +59,15 @@ def droid_actions(steps: int, rng) -> np.ndarray:
 
 
 def write_dataset(root: Path, *, cameras: list[str], size: tuple[int, int], fps: int, robot_type: str,
-                  episodes: list[tuple[np.ndarray, str]], state_dim: int, video: bool, seed: int = 0) -> Path:
+                  episodes: list[tuple[np.ndarray, str]], state_dim: int, video: bool, seed: int = 0,
+                  names: list[str] | None = None) -> Path:
+    """`names`: per-dim names of both action and state (same width), as SO-100 recordings have."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     kind = "video" if video else "image"
     features = {cam: {"dtype": kind, "shape": (*size, 3), "names": ["height", "width", "channels"]} for cam in cameras}
-    features["observation.state"] = {"dtype": "float32", "shape": (state_dim,), "names": None}
-    features["action"] = {"dtype": "float32", "shape": (episodes[0][0].shape[1],), "names": None}
+    features["observation.state"] = {"dtype": "float32", "shape": (state_dim,), "names": names}
+    features["action"] = {"dtype": "float32", "shape": (episodes[0][0].shape[1],), "names": names}
     dataset = LeRobotDataset.create(repo_id=f"local/{root.name}", fps=fps, features=features, root=root,
                                     robot_type=robot_type, use_videos=video)
     rng = np.random.default_rng(seed)
@@ -103,3 +107,17 @@ def droid_like(root: Path, tasks=("put the marker in the cup",), steps=20, seed=
                "observation.images.wrist_image_left"]
     return write_dataset(root, cameras=cameras, size=(180, 320), fps=15, robot_type="franka", episodes=episodes,
                          state_dim=8, video=True, seed=seed)
+
+
+DEGREE_ARM_JOINTS = ["shoulder_pan.pos", "shoulder_lift.pos", "elbow_flex.pos", "wrist_flex.pos", "wrist_roll.pos",
+                     "wrist_yaw.pos"]
+
+
+def degree_arm_like(root: Path, tasks=("turn the knob", "turn the knob again"), steps=24) -> Path:
+    """A 6-joint arm in degrees whose shoulder pan runs 170 -> 190 in the first 8 steps and holds 190
+    (past 180 for most frames); the other joints hold 10, -20, 30, -40, 50."""
+    actions = np.tile([190.0, 10.0, -20.0, 30.0, -40.0, 50.0], (steps, 1))
+    actions[:8, 0] = np.linspace(170.0, 190.0, 8)
+    episodes = [(actions.copy(), task) for task in tasks]
+    return write_dataset(root, cameras=["observation.images.front"], size=(32, 32), fps=30, robot_type="so100_follower",
+                         episodes=episodes, state_dim=6, video=False, names=DEGREE_ARM_JOINTS)
