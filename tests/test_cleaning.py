@@ -93,6 +93,19 @@ def test_joint_range_rule_and_wrapping():
     assert (layout[inside, 5] < 0).any() and np.nanmax(np.abs(layout[:, :12])) <= math.pi
 
 
+def test_frames_with_joints_outside_pi_are_counted_and_kept_on_the_circle():
+    so100 = get_embodiment(str(__import__("pathlib").Path(__file__).resolve().parents[1] / "configs/embodiments/so100_joints.yaml"))
+    actions = np.zeros((6, 6))
+    actions[:, :5] = 10.0
+    actions[:, 0] = [170.0, 179.0, 181.5, 184.5, 400.0, -190.0]  # degrees; 400 is past 2pi
+    actions[:, 5] = 100.0
+    layout, valid, counts = clean_episode(actions, so100, fps=30.0, chunk_size=2, gripper=None)
+    assert counts["frames_with_joints_outside_pi"] == 4  # 181.5, 184.5, 400, -190
+    assert counts["steps_masked_joint_range"] == 1 and np.isnan(layout[4]).all()  # the paper's rule, unchanged
+    np.testing.assert_allclose(layout[[2, 3, 5], 0], np.radians([-178.5, -175.5, 170.0]), rtol=1e-6)
+    assert valid.all()
+
+
 def test_joints_in_degrees_are_converted_by_their_units(tmp_path):
     so100 = get_embodiment(str(__import__("pathlib").Path(__file__).resolve().parents[1] / "configs/embodiments/so100_joints.yaml"))
     actions = np.zeros((10, 6))

@@ -65,7 +65,21 @@ def test_mixture_merges_different_robots_and_reports_cleaning(mixture):
     assert libero["gripper_fit"]["open"] == -1.0 and libero["gripper_fit"]["closed"] == 1.0
     saved = json.loads((root / "meta" / "vlact_mixture.json").read_text())
     assert [e["name"] for e in saved["embodiments"]] == ["franka_libero", "agilex"]
+    # the wrist rolls run from pi - 0.1 to pi + 0.1 over 30 steps: past pi from step 15, in both episodes
+    assert agilex["frames_with_joints_outside_pi"] == 30 and libero["frames_with_joints_outside_pi"] == 0
+    assert saved["report"]["local/agilex"]["frames_with_joints_outside_pi"] == 30
     assert not partial_folder(root).exists()
+
+
+def test_the_command_prints_each_sources_count_of_joints_outside_pi(mixture, tmp_path, monkeypatch, capsys):
+    from lerobot_vlact.data import mixture as command
+
+    monkeypatch.setattr(command, "build_mixture", lambda *args, **kwargs: mixture[1])  # the build above
+    (tmp_path / "mixture.yaml").write_text("repo_id: local/mixture\n")
+    command.main([str(tmp_path / "mixture.yaml")])
+    lines = capsys.readouterr().out.splitlines()
+    assert any(line.startswith("  local/agilex: ") and "frames_with_joints_outside_pi=30," in line for line in lines)
+    assert any(line.startswith("  local/libero: ") and "frames_with_joints_outside_pi=0," in line for line in lines)
 
 
 def test_the_demo_like_libero_source_without_its_units_is_refused_naming_the_rule(sources, tmp_path):
