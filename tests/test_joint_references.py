@@ -23,6 +23,7 @@ from lerobot_vlact.embodiments import Embodiment
 from lerobot_vlact.policies.vlact.action_layout import ActionLayout
 from lerobot_vlact.policies.vlact.training_start import adopt_dataset
 from lerobot_vlact.processors.raw_state import RAW_STATE_KEY
+from lerobot_vlact.tools.host_syncs import HostSyncs
 
 DEGREE = 0.017453292519943295  # pi / 180, as an embodiment file writes it
 ARM = Embodiment("degree_arm", slots=(0, 1, 2, 3, 4, 5), kinds=("joint",) * 6, units=(DEGREE,) * 6)
@@ -77,6 +78,9 @@ def test_action_layout_refers_to_the_range_centre_then_to_the_raw_state(tmp_path
     torch.testing.assert_close(by_state.to_native(chunk, state), torch.tensor(
         [[[170.0, -181.0, -179.0, -170.0, -150.0, 100.0]] * 3,
          [[-190.0, -181.0, -179.0, -170.0, 210.0, 100.0]] * 3]))
+    with HostSyncs() as syncs:
+        by_state.to_native(chunk, state)
+    assert syncs.calls == []  # the reference is chosen on the device
     with pytest.raises(ValueError, match=r"raw 'observation.state': expected \(2, 6\) .* found \(2, 5\)"):
         by_state.to_native(chunk, state[:, :5])
 
