@@ -89,3 +89,16 @@ def folder_digest(folder: Path) -> dict[str, str]:
 
     return {p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else ""
             for p in sorted(folder.rglob("*"))}
+
+
+def grant_hub_access(monkeypatch, user: str = "someone") -> None:
+    """The start-up push check (policies/vlact/hub_access.py) sees a token and a Hub that knows it:
+    only its network answers are replaced, the tests themselves stay offline."""
+    from types import SimpleNamespace
+
+    from huggingface_hub import HfApi
+
+    module = "lerobot_vlact.policies.vlact.hub_access"
+    monkeypatch.setattr(f"{module}.constants", SimpleNamespace(HF_HUB_OFFLINE=False, ENDPOINT="https://hub.invalid"))
+    monkeypatch.setattr(f"{module}.get_token", lambda: "hf_test_token")
+    monkeypatch.setattr(HfApi, "whoami", lambda api, token=None, **kw: {"name": user})

@@ -10,7 +10,7 @@ from types import SimpleNamespace
 
 import pytest
 import torch
-from factories import make_batch
+from factories import grant_hub_access, make_batch
 import huggingface_hub
 from huggingface_hub import HfApi
 from huggingface_hub.errors import EntryNotFoundError
@@ -55,6 +55,7 @@ def test_push_to_hub_round_trip(tiny_vlm, libero_demo, tmp_path, monkeypatch):
     from lerobot.policies.factory import make_pre_post_processors
 
     hub = CapturedHub(tmp_path / "hub")
+    grant_hub_access(monkeypatch)
     monkeypatch.setattr(HfApi, "create_repo", lambda api, repo_id, **kw: hub.create_repo(api, repo_id, **kw))
     monkeypatch.setattr(HfApi, "upload_folder", lambda api, **kw: hub.upload_folder(api, **kw))
     out = tmp_path / "run"

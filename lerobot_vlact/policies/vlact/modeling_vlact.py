@@ -36,6 +36,7 @@ from .configuration_vlact import FLOW_HEADS, VLActConfig
 from .freezing import freeze_backbone
 from .heads import HEAD_BUILDERS
 from .heads.checkpointing import enable_head_checkpointing
+from .hub_access import check_push_access
 from .model_card import vlact_model_card
 from .peft_targets import default_peft_targets
 from .rtc import prefix_guidance, rtc_processor_for
@@ -55,6 +56,7 @@ class VLActPolicy(PreTrainedPolicy):
         config.validate_features()
         self.starts_training_run = dataset_meta is not None
         if self.starts_training_run:
+            check_push_access(config)  # before any work: LeRobot pushes only after the last step
             changes = report_inherited(config) + adopt_dataset(config, dataset_meta)
             log_changes(changes, config.pretrained_path or "scratch")
         self.layout = ActionLayout(config)
