@@ -68,6 +68,8 @@ class VLActConfig(PreTrainedConfig):
             `vlact-build-mixture` always use it.
         mixture_embodiments: the embodiment table of a mixture dataset (filled from its
             meta/vlact_mixture.json by every training run; leave unset).
+        mixture_sources: the mixture's sources as {"name", "embodiment", "weight"} (its mixture
+            weights; filled with the table, for the model card; leave unset).
         dataset_fps: control rate of the training data (filled from the dataset): the layout's
             delta end-effector slots are per-second velocities.
         embodiment_loss_weights: per-embodiment loss weight by name or alias (authors: single-arm 8,
@@ -138,6 +140,7 @@ class VLActConfig(PreTrainedConfig):
     embodiment: str | None = None
     action_layout: bool = False
     mixture_embodiments: list[dict] | None = None
+    mixture_sources: list[dict] | None = None
     dataset_fps: float | None = None
     embodiment_loss_weights: dict[str, float] = field(default_factory=dict)
     nan_actions: str = "error"

@@ -114,8 +114,15 @@ class VLActPolicy(PreTrainedPolicy):
         save_caption_state(self._caption_stream, save_directory)
 
     def generate_model_card(self, dataset_repo_id, model_type, license, tags, cfg=None, dataset_meta=None):
-        """VLAct's own card (backbone, heads, embodiments and slots, recipe); see `model_card`."""
-        return vlact_model_card(self.config, cfg, dataset_repo_id)
+        """VLAct's own card (backbone, heads, embodiments, slots and weights, recipe, a LoRA adapter's
+        settings); see `model_card`."""
+        return vlact_model_card(self.config, self.layout, cfg, dataset_repo_id, self._adapter_config())
+
+    def _adapter_config(self):
+        """PEFT's config of the active adapter once `wrap_with_peft` injected one (PEFT sets
+        `peft_config` on the wrapped model), else None."""
+        adapters = getattr(self, "peft_config", None) or {}
+        return adapters.get("default") or next(iter(adapters.values()), None)
 
     # ---- training ------------------------------------------------------------------------
     def get_optim_params(self) -> list[dict]:
@@ -269,6 +276,18 @@ class VLActPolicy(PreTrainedPolicy):
         """(Re)build LeRobot's RTC processor from `config.rtc_config` (lerobot-rollout calls this
         after setting it); an error naming rtc_config when the inference head is OFT."""
         self.rtc_processor = rtc_processor_for(self.config)
+
+    def wrap_with_peft(self, peft_config=None, peft_cli_overrides: dict | None = None):
+        """LeRobot's PEFT wrapping; the wrapper's checkpoints then carry VLAct's card: PEFT's
+        `save_pretrained` (each `lerobot-train` checkpoint) writes its README.md through
+        `create_or_update_model_card`, an empty template otherwise."""
+        model = super().wrap_with_peft(peft_config=peft_config, peft_cli_overrides=peft_cli_overrides)
+        model.create_or_update_model_card = self._save_adapter_card
+        return model
+
+    def _save_adapter_card(self, output_dir) -> None:
+        self.generate_model_card(None, self.name, self.config.license, self.config.tags).save(
+            str(Path(output_dir) / "README.md"))
 
     def _get_default_peft_targets(self) -> dict:
         """LoRA on the trainable LLM layers' attention and MLP projections (and the vision tower's

@@ -34,6 +34,7 @@ def adopt_dataset(config, dataset_meta) -> list[str]:
         after = [e["name"] for e in table] if table else "none (a single-robot dataset)"
         changes.append(f"embodiment table {before} -> {after} (from the dataset)")
     config.mixture_embodiments = table
+    config.mixture_sources = _mixture_sources(mixture)
     config.use_layout_normalisation()
     robot_type = getattr(dataset_meta, "robot_type", None)
     if config.embodiment is None and robot_type:
@@ -54,6 +55,13 @@ def adopt_dataset(config, dataset_meta) -> list[str]:
         if table:
             check_embodiment_ids(root, len(table))
     return changes
+
+
+def _mixture_sources(mixture: dict | None) -> list[dict] | None:
+    """Each source's name, embodiment and mixture weight, as the run read them (for the model card)."""
+    if not mixture:
+        return None
+    return [{key: source.get(key) for key in ("name", "embodiment", "weight")} for source in mixture.get("sources", [])]
 
 
 def _finite_action_statistics(dataset_meta, root) -> None:
