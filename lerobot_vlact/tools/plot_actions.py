@@ -14,8 +14,24 @@ import numpy as np
 import torch
 
 
-def predict_episode(policy_path: str, repo_id: str, root: str | None, episode: int) -> tuple[np.ndarray, np.ndarray, str]:
-    """(T, d) predicted and (T, d) ground-truth native actions, and the episode's task."""
+def dimension_labels(features: dict, dims: int) -> list[str]:
+    """The panel label of each action dimension: the dataset's `features["action"]["names"]` (a
+    list, or LeRobot's older {"motors": [...]} form), `dim i` only where it names none."""
+    names = (features.get("action") or {}).get("names")
+    if isinstance(names, dict):
+        names = [name for group in names.values() for name in (group or [])]
+    if not names:
+        return [f"dim {d}" for d in range(dims)]
+    if len(names) != dims:
+        raise ValueError(f"features['action']['names']: expected {dims} names (one per action dimension), "
+                         f"found {len(names)}: {names}")
+    return [str(name) for name in names]
+
+
+def predict_episode(policy_path: str, repo_id: str, root: str | None, episode: int
+                    ) -> tuple[np.ndarray, np.ndarray, str, list[str]]:
+    """(T, d) predicted and (T, d) ground-truth native actions, the episode's task, and the d
+    dimension labels."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.policies.factory import make_pre_post_processors
 
@@ -39,21 +55,25 @@ def predict_episode(policy_path: str, repo_id: str, root: str | None, episode: i
             predicted.extend(post(step[None])[0].cpu().numpy() for step in chunk)
         for t in range(start, stop):
             truth.append(dataset[t]["action"].numpy())
-    return np.stack(predicted)[: stop - start], np.stack(truth), info["tasks"][0]
+    truth = np.stack(truth)
+    return (np.stack(predicted)[: stop - start], truth, info["tasks"][0],
+            dimension_labels(dataset.meta.features, truth.shape[1]))
 
 
-def plot(predicted: np.ndarray, truth: np.ndarray, title: str, out: Path) -> Path:
+def plot(predicted: np.ndarray, truth: np.ndarray, title: str, out: Path, labels: list[str] | None = None) -> Path:
+    """One panel per dimension, its y-label from `labels` (default `dim i`)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     dims = truth.shape[1]
+    labels = labels or [f"dim {d}" for d in range(dims)]
     fig, axes = plt.subplots(dims, 1, figsize=(8, 1.6 * dims), sharex=True, squeeze=False)
     for d, ax in enumerate(axes[:, 0]):
         ax.plot(truth[:, d], label="ground truth", color="black", linewidth=1.2)
         ax.plot(predicted[:, d], label="predicted", color="tab:orange", linewidth=1.0)
-        ax.set_ylabel(f"dim {d}")
+        ax.set_ylabel(labels[d])
     axes[0, 0].legend(loc="upper right", fontsize=7)
     axes[-1, 0].set_xlabel("frame")
     fig.suptitle(title, fontsize=9)
@@ -72,7 +92,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--episode", type=int, default=0)
     parser.add_argument("--output", type=Path, default=None, help="PNG path (default: actions_episode_N.png)")
     args = parser.parse_args(argv)
-    predicted, truth, task = predict_episode(args.policy_path, args.repo_id, args.root, args.episode)
+    predicted, truth, task, labels = predict_episode(args.policy_path, args.repo_id, args.root, args.episode)
     out = plot(predicted, truth, f"{args.repo_id} episode {args.episode}: {task}",
-               args.output or Path(f"actions_episode_{args.episode}.png"))
+               args.output or Path(f"actions_episode_{args.episode}.png"), labels)
     print(f"wrote {out} ({truth.shape[1]} action dims, {truth.shape[0]} frames)")
