@@ -9,6 +9,7 @@ from pathlib import Path
 from datasets_like import agilex_like, libero_like
 from factories import TINY_HEAD_FLAGS, grant_hub_access
 from huggingface_hub import HfApi, ModelCard
+from lerobot.configs.policies import PreTrainedConfig
 from test_hub import CapturedHub, train_in_process
 from test_mixture import spec
 
@@ -55,6 +56,7 @@ def test_the_card_of_a_two_robot_mixture_names_the_prompts_and_the_weights(tiny_
     assert config["mixture_sources"] == [{"name": "local/libero", "embodiment": "franka_libero", "weight": 2.0},
                                          {"name": "local/agilex", "embodiment": "agilex", "weight": 1.0}]
     assert "| local/libero | franka_libero | 2 |" in card.text and "| local/agilex | agilex | 1 |" in card.text
+    assert PreTrainedConfig.from_pretrained(pushed).mixture_sources == config["mixture_sources"]  # reloads
     # A local backbone is said in the text, never given as `base_model` (the Hub reads that as a repo id).
     assert card.data.base_model is None and f"backbone: local folder `{tiny_vlm}` (not on the Hub)" in card.text
 
