@@ -95,3 +95,23 @@ def test_base_model_is_a_hub_id_only(tmp_path, monkeypatch):
     (tmp_path / "Qwen" / "Qwen3-VL-4B-Instruct").mkdir(parents=True)
     monkeypatch.chdir(tmp_path)
     assert hub_base_model("Qwen/Qwen3-VL-4B-Instruct") is None  # a local folder of that name is local
+
+
+def test_a_robot_from_an_embodiment_file_is_named_as_its_prompt_names_it(tiny_vlm, tmp_path):
+    """`--policy.embodiment=<file>`: the card names the file's embodiment (the prompt's), not the path."""
+    from factories import make_config
+    from lerobot.configs.types import FeatureType, PolicyFeature
+
+    from lerobot_vlact import VLActPolicy
+
+    path = tmp_path / "my_robot.yaml"
+    path.write_text("name: my_so100\nslots: [0, 1, 2, 3, 4, 18]\nkinds: [joint, joint, joint, joint, joint, gripper]\n"
+                    "gripper_range: [100.0, 0.0]\n")
+    config = make_config(tiny_vlm, action_layout=True, embodiment=str(path), dataset_fps=30.0,
+                         embodiment_loss_weights={"my_so100": 2.5},
+                         output_features={"action": PolicyFeature(FeatureType.ACTION, (6,))})
+    card = VLActPolicy(config).generate_model_card("me/so100_data", "vlact", None, None).text
+    assert "embodiment in the prompt: `my_so100`" in card and str(path) not in card
+    assert "policy ready for the `my_so100` embodiment" in card
+    assert "| my_so100 | 6 | 0 (left_joint_0), 1 (left_joint_1), 2 (left_joint_2), 3 (left_joint_3), " \
+           "4 (left_joint_4), 18 (gripper) | [0, 1, 2, 3, 4] | 2.5 |" in card
