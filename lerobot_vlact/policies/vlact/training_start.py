@@ -37,6 +37,7 @@ def adopt_dataset(config, dataset_meta) -> list[str]:
         after = [e["name"] for e in table] if table else "none (a single-robot dataset)"
         changes.append(f"embodiment table {before} -> {after} (from the dataset)")
     config.mixture_embodiments = table
+    config.mixture_sources = _mixture_sources(mixture)
     config.use_layout_normalisation()
     robot_type = getattr(dataset_meta, "robot_type", None)
     if config.embodiment is None and robot_type:
@@ -97,6 +98,15 @@ def state_index_of_actions(action: dict, state: dict) -> list[int]:
     if action_names is not None and state_names is not None:
         return [state_names.index(n) if n in state_names else -1 for n in action_names]
     return list(range(action_dim)) if action_dim == state_dim else [-1] * action_dim
+
+
+def _mixture_sources(mixture: dict | None) -> list[dict] | None:
+    """Each source's name, embodiment and mixture weight, as the run read them (for the model card);
+    None for a one-robot dataset and for an edited mixture, whose metadata keeps only the table."""
+    sources = (mixture or {}).get("sources")
+    if not sources:
+        return None
+    return [{key: source.get(key) for key in ("name", "embodiment", "weight")} for source in sources]
 
 
 def _finite_action_statistics(dataset_meta, root) -> None:
