@@ -5,9 +5,16 @@ A mixture is a LeRobot dataset whose
 - `observation.vlact_embodiment` (1,) float holds the frame's index into the embodiment table;
 - `observation.vlact_sample_weight` (1,) float holds its mixture weight (0 for a discarded chunk);
 - `meta/vlact_mixture.json` holds {"embodiments": [Embodiment.spec()...], "sources": [...],
-  "report": {...}}.
+  "report": {...}, "report_of": ...}: the cleaning report describes the build itself;
+- the embodiment column's entry in `meta/info.json` features also holds the table (`TABLE_KEY`).
 The two per-frame columns start with `observation.` so LeRobot passes them to the policy; the
 policy removes them from its input features, so they are never normalised.
+
+`lerobot-edit-dataset` (delete_episodes, split, merge) writes a fresh `meta/` without the JSON
+file but copies the features with their extra keys (a merge requires them equal, so only
+mixtures with the same table merge), and every frame keeps its id and weight: the table is read
+back from the features then, without sources or report. Mixtures built before the table was
+kept in the features have only the file; it still reads as before.
 """
 
 from __future__ import annotations
@@ -21,6 +28,9 @@ MIXTURE_FILE = "vlact_mixture.json"
 COLUMN_PREFIX = "observation.vlact_"
 EMBODIMENT_COLUMN = "observation.vlact_embodiment"
 WEIGHT_COLUMN = "observation.vlact_sample_weight"
+TABLE_KEY = "vlact_embodiments"
+REPORT_OF = ("the build by vlact-build-mixture; a copy edited by lerobot-edit-dataset keeps the embodiment table "
+             "(in meta/info.json) but not this file, so this report describes the original build")
 
 
 def metadata_path(root: str | Path) -> Path:
@@ -31,33 +41,71 @@ def has_mixture_columns(features) -> bool:
     return any(str(key).startswith(COLUMN_PREFIX) for key in features)
 
 
+def embodiment_feature(table: list[Embodiment]) -> dict:
+    """The LeRobot feature of `EMBODIMENT_COLUMN`, (1,) float32, carrying the table's specs."""
+    return {"dtype": "float32", "shape": (1,), "names": None, TABLE_KEY: [e.spec() for e in table]}
+
+
+def _table(specs, where: str) -> list[dict]:
+    if not isinstance(specs, list):
+        raise ValueError(f"{where}: expected a list of embodiments, found {type(specs).__name__}")
+    return [Embodiment.from_spec(s, f"{where}[{i}]").spec() for i, s in enumerate(specs)]
+
+
+def _names(table: list[dict]) -> list[str]:
+    return [e["name"] for e in table]
+
+
 def read_mixture_metadata(root: str | Path | None, features=()) -> dict | None:
     """The mixture metadata of a dataset root, None for a plain dataset.
 
-    A dataset with `observation.vlact_*` columns but no metadata file is an incomplete or foreign
-    mixture (an interrupted build, a copy without meta/): it is refused, never trained as is.
+    From `meta/vlact_mixture.json` when present, else the table carried in `features` (then
+    `sources` and `report` are None: see the module). A dataset with `observation.vlact_*`
+    columns and neither is refused, never trained as is.
     """
     if root is None:
         return None
     path = metadata_path(root)
+    entry = features.get(EMBODIMENT_COLUMN) if isinstance(features, dict) else None
+    carried = entry.get(TABLE_KEY) if isinstance(entry, dict) else None
+    where = f"dataset {root}: meta/info.json features['{EMBODIMENT_COLUMN}']['{TABLE_KEY}']"
+    carried = None if carried is None else _table(carried, where)
     if not path.is_file():
+        if carried is not None:
+            return {"embodiments": carried, "sources": None, "report": None,
+                    "report_of": f"none: an edited copy (lerobot-edit-dataset does not carry meta/{MIXTURE_FILE}, "
+                                 f"which holds the original build's cleaning report)"}
         if has_mixture_columns(features):
-            raise ValueError(
-                f"dataset {root}: has VLAct mixture columns {sorted(k for k in features if str(k).startswith(COLUMN_PREFIX))} "
-                f"but no {path.relative_to(Path(root))}: an incomplete mixture build; rebuild it with vlact-build-mixture"
-            )
+            raise ValueError(_missing_table(root, features))
         return None
     try:
         data = json.loads(path.read_text())
-        specs = data["embodiments"]
+        data["embodiments"] = _table(data["embodiments"], f"{path} embodiments")
     except (json.JSONDecodeError, KeyError, TypeError) as error:
         raise ValueError(f"{path}: expected JSON with an 'embodiments' list, found an unreadable file ({error})") from None
-    data["embodiments"] = [Embodiment.from_spec(s, f"{path} embodiments[{i}]").spec() for i, s in enumerate(specs)]
+    if carried is not None and carried != data["embodiments"]:
+        raise ValueError(f"dataset {root}: {MIXTURE_FILE} has the embodiment table {_names(data['embodiments'])} but "
+                         f"meta/info.json (which the frames' ids index) has {_names(carried)}: the file belongs to "
+                         f"another mixture; remove it or copy in this mixture's own")
     return data
+
+
+def _missing_table(root, features) -> str:
+    columns = sorted(k for k in features if str(k).startswith(COLUMN_PREFIX))
+    found = f"dataset {root}: has VLAct mixture columns {columns} but no embodiment table"
+    if EMBODIMENT_COLUMN not in features:
+        return (f"{found}: '{EMBODIMENT_COLUMN}' is gone (lerobot-edit-dataset --operation.type=remove_feature drops "
+                f"it and the table it carries, and the frames no longer say their robot); edit the original mixture "
+                f"again without removing it, or rebuild it with vlact-build-mixture")
+    return (f"{found} (neither meta/{MIXTURE_FILE} nor features['{EMBODIMENT_COLUMN}']['{TABLE_KEY}'] in "
+            f"meta/info.json). Either an incomplete mixture build: rebuild it with vlact-build-mixture. Or a copy "
+            f"made by lerobot-edit-dataset (delete_episodes, split, merge) of a mixture built before the table was "
+            f"kept in meta/info.json: copy the original mixture's meta/{MIXTURE_FILE} into {Path(root) / 'meta'} "
+            f"(after a merge, only if every merged mixture's file has the same 'embodiments' list)")
 
 
 def write_mixture_metadata(root: str | Path, table: list[Embodiment], sources: list[dict], report: dict) -> Path:
     path = metadata_path(root)
-    info = {"embodiments": [e.spec() for e in table], "sources": sources, "report": report}
+    info = {"embodiments": [e.spec() for e in table], "sources": sources, "report": report, "report_of": REPORT_OF}
     path.write_text(json.dumps(info, indent=2))
     return path

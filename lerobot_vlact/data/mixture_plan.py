@@ -25,7 +25,7 @@ from pathlib import Path
 from lerobot_vlact.embodiments import LAYOUT_DIM, Embodiment
 
 from .cleaning import RULES, GripperFit, clean_episode, is_valid_task
-from .mixture_format import EMBODIMENT_COLUMN, WEIGHT_COLUMN
+from .mixture_format import EMBODIMENT_COLUMN, WEIGHT_COLUMN, embodiment_feature
 from .mixture_sources import OpenedSource, episode_table
 from .mixture_spec import MixtureSpec
 
@@ -112,15 +112,16 @@ def embodiment_table(cleaned: list[CleanedSource]) -> list[Embodiment]:
     return table
 
 
-def mixture_features(image_size: tuple[int, int], cameras: list[str], state_dim: int) -> dict:
-    """The mixture's LeRobot features: cameras as video, the 20-dim action, padded state, the two VLAct columns."""
+def mixture_features(image_size: tuple[int, int], cameras: list[str], state_dim: int, table: list[Embodiment]) -> dict:
+    """The mixture's LeRobot features: cameras as video, the 20-dim action, padded state, the two VLAct columns
+    (the embodiment column's entry also holds the table, which LeRobot's dataset tools carry)."""
     height, width = image_size
     features = {cam: {"dtype": "video", "shape": (height, width, 3), "names": ["height", "width", "channels"]}
                 for cam in cameras}
     features["action"] = {"dtype": "float32", "shape": (LAYOUT_DIM,), "names": None}
     if state_dim:
         features["observation.state"] = {"dtype": "float32", "shape": (state_dim,), "names": None}
-    features[EMBODIMENT_COLUMN] = {"dtype": "float32", "shape": (1,), "names": None}
+    features[EMBODIMENT_COLUMN] = embodiment_feature(table)
     features[WEIGHT_COLUMN] = {"dtype": "float32", "shape": (1,), "names": None}
     return features
 
@@ -156,7 +157,7 @@ def make_plan(spec: MixtureSpec, cleaned: list[CleanedSource], warnings: list[st
         "version": PLAN_VERSION, "repo_id": spec.repo_id, "root": str(spec.root.absolute()),
         "fps": cleaned[0].opened.meta.fps,
         "image_size": list(spec.image_size), "chunk_size": spec.chunk_size, "cameras": spec.cameras,
-        "features": mixture_features(spec.image_size, spec.cameras, state_dim),
+        "features": mixture_features(spec.image_size, spec.cameras, state_dim, table),
         "embodiments": [e.spec() for e in table], "sources": sources, "shards": shards,
         "report": {c.opened.spec.repo_id: c.report for c in cleaned}, "warnings": warnings,
         "versions": {name: version(name) for name in ("lerobot", "datatrove", "av")},

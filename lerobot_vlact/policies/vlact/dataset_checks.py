@@ -67,7 +67,7 @@ def check_embodiment_ids(root, table_size: int) -> None:
         bad = (ids < 0) | (ids >= table_size) | (ids != np.round(ids))
         if bad.any():
             raise ValueError(f"dataset {root}: '{EMBODIMENT_COLUMN}' must index the {table_size} embodiments of "
-                             f"meta/vlact_mixture.json, found {sorted(set(ids[bad].tolist()))[:SHOWN]} in {path.name}")
+                             f"the mixture's table, found {sorted(set(ids[bad].tolist()))[:SHOWN]} in {path.name}")
 
 
 STATISTICS = {"mean": np.nanmean, "std": np.nanstd, "min": np.nanmin, "max": np.nanmax}
