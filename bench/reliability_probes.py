@@ -38,6 +38,14 @@ EVAL_LIBERO = ["--env.type=libero", "--env.task=libero_object", "--env.task_ids=
                "--env.observation_width=64", "--env.episode_length=8", "--eval.n_episodes=1", "--eval.batch_size=1"]
 
 
+def drop_mixture_table(root: Path) -> None:
+    """A mixture as an older build's edited copy: no meta/vlact_mixture.json, no table in meta/info.json."""
+    (root / "meta" / "vlact_mixture.json").unlink()
+    info = json.loads((root / "meta" / "info.json").read_text())
+    del info["features"]["observation.vlact_embodiment"]["vlact_embodiments"]
+    (root / "meta" / "info.json").write_text(json.dumps(info))
+
+
 def train(fx: Fixtures, data: Path, out: Path, *extra: str, vlm: Path | None = None) -> list[str]:
     """lerobot-train from scratch on `data`, small sizes, one step; `extra` flags win (given last)."""
     return [cli("lerobot-train"), "--policy.type=vlact", f"--policy.vlm_name_or_path={vlm or fx.tiny}", *SMALL_POLICY,
@@ -180,10 +188,10 @@ def probes(fx: Fixtures) -> list[Probe]:
               unchanged=(fx.mixture,)))
     broken_mixture = s / "mixture_without_metadata"
     add(Probe("mixture_without_metadata", "5", "lerobot-train on a copy of the mixture without "
-              "`meta/vlact_mixture.json` (what an interrupted build used to leave)",
+              "`meta/vlact_mixture.json` and without the table in `meta/info.json` (what an interrupted build "
+              "used to leave; an edited copy of an older build)",
               train(fx, broken_mixture, out("mixture_without_metadata")),
-              before=lambda: (shutil.copytree(fx.mixture, broken_mixture),
-                              (broken_mixture / "meta" / "vlact_mixture.json").unlink()),
+              before=lambda: (shutil.copytree(fx.mixture, broken_mixture), drop_mixture_table(broken_mixture)),
               expect=(str(broken_mixture), "vlact_mixture.json"),
               absent=(checkpoints(out("mixture_without_metadata")),)))
 

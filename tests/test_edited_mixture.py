@@ -26,13 +26,14 @@ from lerobot_vlact.data.mixture_format import (
     metadata_path,
     read_mixture_metadata,
 )
+from lerobot_vlact.policies.vlact.dataset_checks import check_finite
 
 CAMERAS = ["observation.images.cam0", "observation.images.cam1"]
 EDIT = str(BIN / "lerobot-edit-dataset")
 TABLE = ["franka_libero", "agilex"]
 
 
-def spec(base: Path, root: Path, order=(0, 1)) -> dict:
+def spec(base: Path, root: Path) -> dict:
     libero = libero_like(base / "libero", tasks=("put the alphabet soup in the basket", "pick up the ketchup"), steps=12)
     agilex = agilex_like(base / "agilex", tasks=("fold the towel", "stack the cups"), steps=12)
     sources = [
@@ -41,7 +42,7 @@ def spec(base: Path, root: Path, order=(0, 1)) -> dict:
         {"root": str(agilex), "embodiment": "agilex", "weight": 1.0,
          "cameras": dict(zip(["observation.images.cam_high", "observation.images.cam_left_wrist"], CAMERAS))}]
     return {"repo_id": "local/mixture", "root": str(root), "image_size": [32, 32], "chunk_size": 4, "cameras": CAMERAS,
-            "sources": [sources[i] for i in order]}
+            "sources": sources}
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +57,12 @@ def features(root: Path) -> dict:
 
 
 def column(root: Path, name: str) -> list[float]:
-    return [row[0] for row in pq.read_table(sorted((root / "data").glob("*/*.parquet"))).column(name).to_pylist()]
+    values = pq.read_table(sorted((root / "data").glob("*/*.parquet"))).column(name).to_pylist()
+    return np.asarray(values, dtype=float).reshape(-1).tolist()
+
+
+def actions(root: Path) -> np.ndarray:
+    return np.asarray(pq.read_table(sorted((root / "data").glob("*/*.parquet"))).column("action").to_pylist(), float)
 
 
 def read(root: Path) -> dict | None:
@@ -106,13 +112,26 @@ def test_split_halves_and_their_merge_keep_the_table_and_train(mixture, tiny_vlm
     assert column(merged, EMBODIMENT_COLUMN) == [0.0] * 12 + [1.0] * 12 + [0.0] * 12 + [1.0] * 12
     weights = column(mixture, WEIGHT_COLUMN)
     assert column(merged, WEIGHT_COLUMN) == weights[:12] + weights[24:36] + weights[12:24] + weights[36:]
+    # LeRobot's merge turns the NaN of unsupervised slots into null; the check says so and how to restore them
+    nans = int(np.isnan(actions(mixture)).sum())  # franka rows: no joints; agilex rows: no end effector
+    with pytest.raises(ValueError, match=rf"'action' holds {nans} null values .*lerobot-edit-dataset "
+                                         r"--operation.type=merge.*python -m lerobot_vlact.data.nan_repair .*merged"):
+        check_finite(merged, ["action"], ("action",))
+    log = run([str(BIN / "python"), "-m", "lerobot_vlact.data.nan_repair", str(merged)])
+    assert f"{nans} null values restored to NaN" in log
+    original = actions(mixture)
+    np.testing.assert_array_equal(actions(merged), np.concatenate([original[:12], original[24:36], original[12:24],
+                                                                   original[36:]]))
     train(tiny_vlm, "local/merged", merged, tmp_path / "run_merged")
 
 
 @pytest.mark.slow
 def test_a_merge_of_mixtures_with_different_tables_is_refused_naming_both(mixture, tmp_path):
-    other = tmp_path / "other"
-    build_mixture(spec(tmp_path, other, order=(1, 0)))  # the same sources, table [agilex, franka_libero]
+    other = tmp_path / "other"  # the same mixture but for its table's order (as if built with the sources swapped)
+    shutil.copytree(mixture, other)
+    info = json.loads((other / "meta" / "info.json").read_text())
+    info["features"][EMBODIMENT_COLUMN][TABLE_KEY].reverse()
+    (other / "meta" / "info.json").write_text(json.dumps(info))
     merged = tmp_path / "merged"
     result = subprocess.run([EDIT, "--new_repo_id=local/merged", f"--new_root={merged}", "--operation.type=merge",
                              "--operation.repo_ids=['local/mixture', 'local/other']",
@@ -120,11 +139,9 @@ def test_a_merge_of_mixtures_with_different_tables_is_refused_naming_both(mixtur
                             env=ENV, capture_output=True, text=True, timeout=600)
     output = result.stdout + result.stderr
     assert result.returncode != 0 and "Same features is expected" in output
-    tables = output.split("Same features is expected")[-1].split(TABLE_KEY)[1:]
-    assert [[n for n in ("franka_libero", "agilex") if f"'name': '{n}'" in t] for t in tables] == [
-        ["franka_libero", "agilex"], ["franka_libero", "agilex"]]
-    assert tables[0].index("'agilex'") < tables[0].index("'franka_libero'")  # LeRobot names the other table first
-    assert tables[1].index("'franka_libero'") < tables[1].index("'agilex'")
+    first, second = output.split("Same features is expected")[-1].split(TABLE_KEY)[1:]
+    assert first.index("'name': 'agilex'") < first.index("'name': 'franka_libero'")  # LeRobot names 'other' first
+    assert second.index("'name': 'franka_libero'") < second.index("'name': 'agilex'")
     assert not (merged / "data").exists()
 
 

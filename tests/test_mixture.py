@@ -195,12 +195,16 @@ def test_an_interrupted_build_leaves_no_root_and_a_rerun_completes(sources, tmp_
 
 
 def test_a_mixture_without_its_metadata_is_refused_by_the_policy(mixture, tmp_path, tiny_vlm):
+    """Neither meta/vlact_mixture.json nor the table in meta/info.json (an edited copy of an older build)."""
     import shutil
 
     root, _ = mixture
     broken = tmp_path / "broken"
     shutil.copytree(root, broken)
     (broken / "meta" / "vlact_mixture.json").unlink()
+    info = json.loads((broken / "meta" / "info.json").read_text())
+    del info["features"]["observation.vlact_embodiment"]["vlact_embodiments"]
+    (broken / "meta" / "info.json").write_text(json.dumps(info))
     import subprocess
 
     from factories import ENV
@@ -210,5 +214,6 @@ def test_a_mixture_without_its_metadata_is_refused_by_the_policy(mixture, tmp_pa
                              f"--dataset.root={broken}", f"--output_dir={tmp_path / 'out'}", "--steps=1",
                              "--wandb.enable=false"], env=ENV, capture_output=True, text=True, timeout=600)
     assert result.returncode != 0
-    assert "has VLAct mixture columns" in result.stderr + result.stdout and "meta/vlact_mixture.json" in result.stderr + result.stdout
+    output = result.stderr + result.stdout
+    assert "has VLAct mixture columns" in output and "copy the original mixture's meta/vlact_mixture.json" in output
     assert not (tmp_path / "out" / "checkpoints").exists()

@@ -66,8 +66,8 @@ class VLActConfig(PreTrainedConfig):
         action_layout: predict in the paper's 20-dim partially unified layout (native actions are
             mapped in for training and back for the environment). Mixture datasets from
             `vlact-build-mixture` always use it.
-        mixture_embodiments: the embodiment table of a mixture dataset (filled from its
-            meta/vlact_mixture.json by every training run; leave unset).
+        mixture_embodiments: the embodiment table of a mixture dataset (filled from its metadata
+            by every training run, see data/mixture_format.py; leave unset).
         dataset_fps: control rate of the training data (filled from the dataset): the layout's
             delta end-effector slots are per-second velocities.
         embodiment_loss_weights: per-embodiment loss weight by name or alias (authors: single-arm 8,

@@ -29,7 +29,14 @@ def _columns(path: Path, keys: list[str]) -> dict[str, np.ndarray]:
     for key in present:
         column = table.column(key).combine_chunks()
         if hasattr(column.type, "value_type"):  # list<float> / fixed_size_list<float>
-            values = pc.list_flatten(column).to_numpy(zero_copy_only=False).astype(np.float64)
+            flat = pc.list_flatten(column)
+            if flat.null_count:
+                raise ValueError(
+                    f"dataset {path.parents[2]}: '{key}' holds {flat.null_count} null values in {path.name}; expected "
+                    f"numbers (LeRobot's reader cannot load a null). LeRobot's aggregation, as in lerobot-edit-dataset "
+                    f"--operation.type=merge, turns NaN into null: restore them with "
+                    f"`python -m lerobot_vlact.data.nan_repair {path.parents[2]}`")
+            values = flat.to_numpy(zero_copy_only=False).astype(np.float64)
             out[key] = values.reshape(len(column), -1)
         else:
             out[key] = column.to_numpy(zero_copy_only=False).astype(np.float64).reshape(len(column), -1)
