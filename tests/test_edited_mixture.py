@@ -34,7 +34,8 @@ TABLE = ["franka_libero", "agilex"]
 
 
 def spec(base: Path, root: Path) -> dict:
-    libero = libero_like(base / "libero", tasks=("put the alphabet soup in the basket", "pick up the ketchup"), steps=12)
+    libero = libero_like(base / "libero", tasks=("put the alphabet soup in the basket", "pick up the ketchup"),
+                         steps=12)
     agilex = agilex_like(base / "agilex", tasks=("fold the towel", "stack the cups"), steps=12)
     sources = [
         {"root": str(libero), "embodiment": "franka_libero", "weight": 2.0,
