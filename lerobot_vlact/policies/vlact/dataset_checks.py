@@ -29,7 +29,14 @@ def _columns(path: Path, keys: list[str]) -> dict[str, np.ndarray]:
     for key in present:
         column = table.column(key).combine_chunks()
         if hasattr(column.type, "value_type"):  # list<float> / fixed_size_list<float>
-            values = pc.list_flatten(column).to_numpy(zero_copy_only=False).astype(np.float64)
+            flat = pc.list_flatten(column)
+            if flat.null_count:
+                raise ValueError(
+                    f"dataset {path.parents[2]}: '{key}' holds {flat.null_count} null values in {path.name}; expected "
+                    f"numbers (LeRobot's reader cannot load a null). LeRobot's aggregation, as in lerobot-edit-dataset "
+                    f"--operation.type=merge, turns NaN into null: restore them with "
+                    f"`python -m lerobot_vlact.data.nan_repair {path.parents[2]}`")
+            values = flat.to_numpy(zero_copy_only=False).astype(np.float64)
             out[key] = values.reshape(len(column), -1)
         else:
             out[key] = column.to_numpy(zero_copy_only=False).astype(np.float64).reshape(len(column), -1)
@@ -67,7 +74,7 @@ def check_embodiment_ids(root, table_size: int) -> None:
         bad = (ids < 0) | (ids >= table_size) | (ids != np.round(ids))
         if bad.any():
             raise ValueError(f"dataset {root}: '{EMBODIMENT_COLUMN}' must index the {table_size} embodiments of "
-                             f"meta/vlact_mixture.json, found {sorted(set(ids[bad].tolist()))[:SHOWN]} in {path.name}")
+                             f"the mixture's table, found {sorted(set(ids[bad].tolist()))[:SHOWN]} in {path.name}")
 
 
 STATISTICS = {"mean": np.nanmean, "std": np.nanstd, "min": np.nanmin, "max": np.nanmax}
