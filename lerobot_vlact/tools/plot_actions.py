@@ -13,19 +13,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from lerobot_vlact.feature_names import feature_names
+
 
 def dimension_labels(features: dict, dims: int) -> list[str]:
     """The panel label of each action dimension: the dataset's `features["action"]["names"]` (a
     list, or LeRobot's older {"motors": [...]} form), `dim i` only where it names none."""
-    names = (features.get("action") or {}).get("names")
-    if isinstance(names, dict):
-        names = [name for group in names.values() for name in (group or [])]
-    if not names:
+    names = feature_names(features.get("action"))
+    if names is None:
         return [f"dim {d}" for d in range(dims)]
     if len(names) != dims:
         raise ValueError(f"features['action']['names']: expected {dims} names (one per action dimension), "
                          f"found {len(names)}: {names}")
-    return [str(name) for name in names]
+    return names
 
 
 def predict_episode(policy_path: str, repo_id: str, root: str | None, episode: int

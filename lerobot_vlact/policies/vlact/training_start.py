@@ -18,6 +18,7 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_vlact.data.mixture_format import read_mixture_metadata
+from lerobot_vlact.feature_names import feature_names
 
 from .configuration_vlact import PRETRAINING_ONLY
 from .dataset_checks import check_embodiment_ids, check_finite, finite_statistics
@@ -82,12 +83,9 @@ def _adopt_joint_references(config, dataset_meta, robot: bool) -> list[str]:
 
 
 def _flat_names(spec: dict) -> list[str] | None:
-    """A feature's per-dim names: a list, or a dict holding one list (older LeRobot datasets)."""
-    names = spec.get("names")
-    if isinstance(names, dict) and len(names) == 1:
-        names = next(iter(names.values()))
-    width = int(np.prod(spec["shape"]))
-    return list(names) if isinstance(names, (list, tuple)) and len(names) == width else None
+    """A feature's per-dim names, where it names every dim."""
+    names = feature_names(spec)
+    return names if names is not None and len(names) == int(np.prod(spec["shape"])) else None
 
 
 def state_index_of_actions(action: dict, state: dict) -> list[int]:
