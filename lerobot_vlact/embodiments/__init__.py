@@ -2,7 +2,7 @@
 
 from .embodiment import Embodiment
 from .layout import LAYOUT_DIM, SLOT_KIND, SLOT_NAMES, wrap_angle
-from .registry import get_embodiment, list_embodiments, read_embodiment_file
+from .registry import find_embodiment, get_embodiment, is_embodiment_file, list_embodiments, read_embodiment_file
 
-__all__ = ["LAYOUT_DIM", "SLOT_KIND", "SLOT_NAMES", "Embodiment", "get_embodiment", "list_embodiments",
-           "read_embodiment_file", "wrap_angle"]
+__all__ = ["LAYOUT_DIM", "SLOT_KIND", "SLOT_NAMES", "Embodiment", "find_embodiment", "get_embodiment",
+           "is_embodiment_file", "list_embodiments", "read_embodiment_file", "wrap_angle"]

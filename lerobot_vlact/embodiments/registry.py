@@ -56,18 +56,36 @@ def read_embodiment_file(path: str | Path) -> Embodiment:
     return Embodiment.from_spec(data, f"embodiment file {path}")
 
 
-def get_embodiment(name_or_file: str, field: str = "--policy.embodiment") -> Embodiment:
-    """A built-in embodiment by name or alias, or one defined by a YAML/JSON file."""
+def find_embodiment(table, name: str | None) -> int | None:
+    """Index of the entry of `table` (Embodiments) called `name` or one of its aliases, compared
+    case-insensitively; None if none is. The one name lookup of the package."""
+    wanted = str(name or "").strip().lower()
+    for index, embodiment in enumerate(table):
+        if wanted in (n.lower() for n in embodiment.names):
+            return index
+    return None
+
+
+def get_embodiment(name_or_file: str, field: str = "--policy.embodiment", known=()) -> Embodiment:
+    """An embodiment by name or alias, looked up in `known` (a checkpoint's own table) first, then
+    among the built-ins, or one defined by a YAML/JSON file."""
     key = str(name_or_file or "").strip()
-    for embodiment in BUILTIN:
-        if key.lower() in (n.lower() for n in embodiment.names):
-            return embodiment
+    for table in (tuple(known), BUILTIN):
+        index = find_embodiment(table, key)
+        if index is not None:
+            return table[index]
     if key.endswith(FILE_SUFFIXES):
         try:
             return read_embodiment_file(key)
         except (FileNotFoundError, ValueError) as error:
             raise type(error)(f"{field}: {error}") from None
+    own = f"one of the checkpoint's embodiments {[n for e in known for n in e.names]}, " if known else ""
     raise ValueError(
-        f"{field}: unknown embodiment {key!r}; expected one of {list_embodiments()} (or their aliases "
+        f"{field}: unknown embodiment {key!r}; expected {own}one of {list_embodiments()} (or their aliases "
         f"{[a for e in BUILTIN for a in e.aliases]}) or a YAML/JSON file declaring slots and kinds"
     )
+
+
+def is_embodiment_file(name_or_file: str | None) -> bool:
+    """Whether `--policy.embodiment` names a file (its suffix) rather than a robot."""
+    return str(name_or_file or "").strip().endswith(FILE_SUFFIXES)

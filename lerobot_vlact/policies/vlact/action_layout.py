@@ -22,8 +22,10 @@ from lerobot.utils.constants import ACTION
 from torch import Tensor, nn
 
 from lerobot_vlact.data.mixture_format import EMBODIMENT_COLUMN, WEIGHT_COLUMN
-from lerobot_vlact.embodiments import LAYOUT_DIM, Embodiment, get_embodiment, wrap_angle
+from lerobot_vlact.embodiments import LAYOUT_DIM, Embodiment, find_embodiment, wrap_angle
 from lerobot_vlact.processors.prompt import EMBODIMENT_INDEX_KEY
+
+from .embodiment_choice import settle_embodiment
 
 
 @dataclass
@@ -37,14 +39,6 @@ class ActionTargets:
     embodiment_id: Tensor  # (B,) long index into the table
 
 
-def _find(table: list[Embodiment], name: str | None) -> int | None:
-    wanted = str(name or "").lower()
-    for index, embodiment in enumerate(table):
-        if wanted in (n.lower() for n in embodiment.names):
-            return index
-    return None
-
-
 class ActionLayout(nn.Module):
     def __init__(self, config):
         super().__init__()
@@ -55,12 +49,12 @@ class ActionLayout(nn.Module):
             self.table = [Embodiment.from_spec(s, "mixture_embodiments") for s in config.mixture_embodiments]
         elif config.action_layout:
             self.mode = "robot"
-            self.table = [get_embodiment(config.embodiment)]
+            self.table = [settle_embodiment(config)]  # the checkpoint's own spec, a built-in or a file
         else:
             self.mode = "native"
             self.table = []
         self.names = [e.name for e in self.table] or [str(config.embodiment)]
-        acting = _find(self.table, config.embodiment) if self.mode == "mixture" else 0
+        acting = find_embodiment(self.table, config.embodiment) if self.mode == "mixture" else 0
         self.acting_index = acting
         self.acting = self.table[acting] if self.table and acting is not None else None
         if self.mode != "native":
@@ -92,7 +86,7 @@ class ActionLayout(nn.Module):
         """(E,) per-embodiment loss weights; a name that matches no embodiment is an error."""
         values = [1.0] * len(self.names)
         for name, weight in (weights or {}).items():
-            index = _find(self.table, name) if self.table else (0 if str(name).lower() == self.names[0].lower() else None)
+            index = find_embodiment(self.table, name) if self.table else (0 if str(name).lower() == self.names[0].lower() else None)
             if index is None:
                 raise ValueError(f"--policy.embodiment_loss_weights: unknown embodiment {name!r}; expected names among "
                                  f"{self.names} (this run's embodiments)")

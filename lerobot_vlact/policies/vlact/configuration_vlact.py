@@ -17,6 +17,7 @@ from lerobot_vlact.data.mixture_format import COLUMN_PREFIX
 from lerobot_vlact.embodiments import LAYOUT_DIM
 
 from .config_errors import cli_visible_errors
+from .embodiment_choice import file_turns_layout_on, settle_embodiment
 from .heads.registry import HEAD_CLASSES, HEAD_NAMES
 
 DEFAULT_VLM = "Qwen/Qwen3-VL-4B-Instruct"
@@ -61,8 +62,12 @@ class VLActConfig(PreTrainedConfig):
         image_size: every camera image is resized to (height, width) before the backbone
             (the paper: 224 x 224).
         embodiment: robot name written into the prompt; None takes the dataset's `robot_type`.
-            With `action_layout`, the embodiment (built-in name or alias, or a YAML/JSON file, see
-            docs/layout.md) whose native actions map into the 20-dim layout and back.
+            With `action_layout`, the embodiment whose native actions map into the 20-dim layout
+            and back: a name or alias of the checkpoint's own table (`embodiment_spec`, or a
+            mixture checkpoint's `mixture_embodiments`), else a built-in one, else a YAML/JSON
+            file (see docs/layout.md). A file turns `action_layout` on (it only has meaning for
+            the layout) and is replaced by its embodiment's name, which the prompt holds; a
+            built-in name without the layout stays a native-mode prompt name.
         action_layout: predict in the paper's 20-dim partially unified layout (native actions are
             mapped in for training and back for the environment). Mixture datasets from
             `vlact-build-mixture` always use it.
@@ -80,7 +85,8 @@ class VLActConfig(PreTrainedConfig):
         wrap_loss_weight, wrap_blend, wrap_min_t: weight of the term, blend * |wrapped| +
             (1 - blend) * |raw|, and the flow time from which flow heads get it (0.5, 0.5, 0.2).
         chunk_size: number of future actions predicted per chunk (the paper pre-trains with 50).
-        n_action_steps: actions executed from each chunk before predicting the next one.
+        n_action_steps: actions executed from each chunk before predicting the next one
+            (unset: chunk_size).
         heads: action heads trained on the one backbone pass (any non-empty subset of
             oft, pi, gr00t; the paper pre-trains all three: L_action = L_OFT + L_PI + L_GR00T).
         head_loss_weights: per-head loss weight (missing heads weigh 1).
@@ -116,6 +122,8 @@ class VLActConfig(PreTrainedConfig):
         compile_model, compile_mode: torch.compile the backbone's decoder layers and vision MLPs
             and each head's velocity field (flow heads) or MLP (OFT), in this torch.compile mode
             (see policies/vlact/compile.py).
+        embodiment_spec: the full spec of a single-robot layout run's embodiment (filled when the
+            embodiment is resolved; leave unset): the checkpoint needs no embodiment file.
         peft_vision_tower: with `lerobot-train --peft.*`, the default LoRA targets also cover the
             vision tower's attention and MLP projections (default: the LLM's only).
     """
@@ -149,7 +157,7 @@ class VLActConfig(PreTrainedConfig):
     # Action chunking.
     n_obs_steps: int = 1
     chunk_size: int = 50
-    n_action_steps: int = 50
+    n_action_steps: int | None = None  # None: chunk_size (resolved in __post_init__)
 
     # Heads.
     heads: list[str] = field(default_factory=lambda: ["oft"])
@@ -208,9 +216,14 @@ class VLActConfig(PreTrainedConfig):
 
     trained_with: dict | None = None
 
+    # Portable embodiment (issue 19): the acting robot's spec, held like a mixture's table.
+    embodiment_spec: dict | None = None
+
     @cli_visible_errors
     def __post_init__(self):
         super().__post_init__()
+        if self.n_action_steps is None:
+            self.n_action_steps = self.chunk_size
         if self.dtype not in DTYPES:
             raise ValueError(f"--policy.dtype: expected one of {DTYPES}, found {self.dtype!r}")
         if self.attn_implementation not in ATTN_IMPLEMENTATIONS:
@@ -225,12 +238,14 @@ class VLActConfig(PreTrainedConfig):
         if not 1 <= self.n_action_steps <= self.chunk_size:
             raise ValueError(
                 f"--policy.n_action_steps: expected between 1 and chunk_size={self.chunk_size}, "
-                f"found {self.n_action_steps}"
+                f"found {self.n_action_steps} (leave it unset to follow chunk_size; a checkpoint's "
+                "config.json holds its own, set --policy.n_action_steps with a new --policy.chunk_size)"
             )
         self._check_heads()
         self.check_deployment()
         if self.nan_actions not in NAN_ACTIONS:
             raise ValueError(f"--policy.nan_actions: expected one of {NAN_ACTIONS}, found {self.nan_actions!r}")
+        self._resolve_embodiment()
         self.use_layout_normalisation()
         if self.caption_loss_weight < 0 or self.caption_batch_size < 1:
             raise ValueError(
@@ -302,8 +317,15 @@ class VLActConfig(PreTrainedConfig):
         record = {key: getattr(self, key) for key in PRETRAINING_ONLY}
         view = dataclasses.replace(self, **PRETRAINING_ONLY, trained_with=record)
         if self.mixture_embodiments:  # a mixture's robot_type names no robot; the next dataset's will
-            view = dataclasses.replace(view, embodiment=None, action_layout=True)
+            view = dataclasses.replace(view, embodiment=None, action_layout=True, embodiment_spec=None)
         super(VLActConfig, view)._save_pretrained(save_directory)
+
+    def _resolve_embodiment(self) -> None:
+        """A file turns the layout on; a single-robot layout run's embodiment is resolved now (its
+        spec stored), unless the dataset's robot_type is still to name it (see training_start)."""
+        file_turns_layout_on(self)
+        if self.action_layout and not self.mixture_embodiments and self.embodiment is not None:
+            settle_embodiment(self)
 
     def use_layout_normalisation(self) -> None:
         """Layout actions are scaled per embodiment by the layout itself; joints stay in radians."""

@@ -18,12 +18,21 @@ def checkpoint_kind(config) -> str:
     if config.mixture_embodiments or config.caption_data or config.freeze_llm_layers or config.freeze_vision_encoder:
         return ("continued pre-training backbone: fine-tune it with `--policy.path` and a fresh head "
                 "(`--policy.reset_heads=true`), unfreezing everything")
-    return f"policy ready for the `{config.embodiment}` embodiment"
+    return f"policy ready for the `{_prompt_name(config)}` embodiment"
+
+
+def _prompt_name(config) -> str | None:
+    """A layout robot's canonical name (config.embodiment may be an alias); else the config's."""
+    if config.action_layout and config.embodiment_spec and not config.mixture_embodiments:
+        return config.embodiment_spec["name"]
+    return config.embodiment
 
 
 def _embodiment_rows(config) -> list[str]:
     if config.mixture_embodiments:
         specs = config.mixture_embodiments
+    elif config.action_layout and config.embodiment_spec:
+        specs = [config.embodiment_spec]
     elif config.action_layout and config.embodiment:
         specs = [get_embodiment(config.embodiment).spec()]
     else:
@@ -65,7 +74,7 @@ def vlact_model_card(config, cfg=None, dataset_repo_id: str | None = None) -> Mo
         f"- backbone: `{config.vlm_name_or_path}` at revision `{revision}`",
         f"- heads: {heads}; acting head: `{config.active_inference_head}`"
         + (f" ({config.flow_steps} Euler steps)" if HEAD_CLASSES[config.active_inference_head].is_flow else ""),
-        f"- predicts {action}; embodiment in the prompt: `{config.embodiment}`",
+        f"- predicts {action}; embodiment in the prompt: `{_prompt_name(config)}`",
         f"- datasets: {', '.join(datasets) or 'unknown'}", "",
         "## Embodiments and layout slots", "",
         *(_embodiment_rows(config) or ["Native action space (no layout)."]), "",

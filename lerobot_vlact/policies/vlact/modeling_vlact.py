@@ -30,6 +30,7 @@ from lerobot_vlact.prompt_text import format_prompt
 
 from .action_layout import ActionLayout, ActionTargets
 from .backbone import QwenVLBackbone
+from .base_flags import warn_unhonoured_flags
 from .backbone_files import save_backbone_files
 from .compile import compile_policy
 from .configuration_vlact import FLOW_HEADS, VLActConfig
@@ -53,6 +54,7 @@ class VLActPolicy(PreTrainedPolicy):
     def __init__(self, config: VLActConfig, dataset_stats=None, dataset_meta=None, **kwargs):
         super().__init__(config)
         config.validate_features()
+        warn_unhonoured_flags(config)
         self.starts_training_run = dataset_meta is not None
         if self.starts_training_run:
             changes = report_inherited(config) + adopt_dataset(config, dataset_meta)

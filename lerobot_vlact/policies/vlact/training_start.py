@@ -17,6 +17,7 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from lerobot_vlact.data.mixture_format import read_mixture_metadata
 
 from .configuration_vlact import PRETRAINING_ONLY
+from .embodiment_choice import checkpoint_table, file_note, settle_embodiment
 from .dataset_checks import check_embodiment_ids, check_finite, finite_statistics
 
 logger = logging.getLogger(__name__)
@@ -33,11 +34,11 @@ def adopt_dataset(config, dataset_meta) -> list[str]:
         before = [e["name"] for e in config.mixture_embodiments]
         after = [e["name"] for e in table] if table else "none (a single-robot dataset)"
         changes.append(f"embodiment table {before} -> {after} (from the dataset)")
-    config.mixture_embodiments = table
-    config.use_layout_normalisation()
     robot_type = getattr(dataset_meta, "robot_type", None)
     if config.embodiment is None and robot_type:
         config.embodiment = str(robot_type)
+    changes += _adopt_embodiment(config, table)
+    config.use_layout_normalisation()
     fps = getattr(dataset_meta, "fps", None)
     if fps and config.dataset_fps not in (None, fps):
         changes.append(f"dataset_fps {config.dataset_fps} -> {fps} (from the dataset)")
@@ -54,6 +55,24 @@ def adopt_dataset(config, dataset_meta) -> list[str]:
         if table:
             check_embodiment_ids(root, len(table))
     return changes
+
+
+def _adopt_embodiment(config, table: list[dict] | None) -> list[str]:
+    """A mixture dataset brings its table; a single robot of a layout run is looked up in the
+    checkpoint's own table (a mixture's entry by name or alias) before the built-ins."""
+    known = checkpoint_table(config)
+    config.mixture_embodiments = table
+    if table:
+        config.embodiment_spec = None
+        return []
+    if not config.action_layout:
+        return []
+    before = config.embodiment_spec
+    acting = settle_embodiment(config, known)
+    if acting.spec() == before:
+        return file_note(config)
+    source = "the checkpoint's embodiment table" if acting in known else "the built-ins"
+    return [*file_note(config), f"acting embodiment {config.embodiment!r} -> '{acting.name}' (from {source})"]
 
 
 def _finite_action_statistics(dataset_meta, root) -> None:
