@@ -122,10 +122,10 @@ class VLActConfig(PreTrainedConfig):
         compile_model, compile_mode: torch.compile the backbone's decoder layers and vision MLPs
             and each head's velocity field (flow heads) or MLP (OFT), in this torch.compile mode
             (see policies/vlact/compile.py).
-        embodiment_spec: the full spec of a single-robot layout run's embodiment (filled when the
-            embodiment is resolved; leave unset): the checkpoint needs no embodiment file.
         peft_vision_tower: with `lerobot-train --peft.*`, the default LoRA targets also cover the
             vision tower's attention and MLP projections (default: the LLM's only).
+        embodiment_spec: the full spec of a single-robot layout run's embodiment (filled when the
+            embodiment is resolved; leave unset): the checkpoint needs no embodiment file.
     """
 
     # Backbone.

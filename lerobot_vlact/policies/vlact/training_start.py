@@ -17,8 +17,8 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from lerobot_vlact.data.mixture_format import read_mixture_metadata
 
 from .configuration_vlact import PRETRAINING_ONLY
-from .embodiment_choice import checkpoint_table, file_note, settle_embodiment
 from .dataset_checks import check_embodiment_ids, check_finite, finite_statistics
+from .embodiment_choice import checkpoint_table, file_note, settle_embodiment
 
 logger = logging.getLogger(__name__)
 
