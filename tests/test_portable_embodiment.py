@@ -198,3 +198,40 @@ def test_use_amp_is_named_in_the_training_log(tiny_vlm, tmp_path):
                "--policy.use_amp=true", "--policy.chunk_size=4", "--dataset.repo_id=local/libero",
                f"--dataset.root={data}", f"--output_dir={tmp_path / 'run'}", "--steps=1", "--save_freq=1", *TINY])
     assert "--policy.use_amp=true has no effect on VLAct: its precision is --policy.dtype (now 'float32'" in log
+
+
+def so100_like(root: Path, robot_type: str, seed: int) -> Path:
+    """A LeRobot SO-100 recording's conventions: 6 dims, joints in degrees, gripper 100 open .. 0 closed."""
+    import numpy as np
+    from datasets_like import write_dataset
+
+    t = np.linspace(0, 1, 30)[:, None]
+    actions = np.zeros((30, 6))
+    actions[:, :5] = 10 * np.sin(2 * np.pi * t + np.arange(5)) + 20
+    actions[:, 5] = np.where(t[:, 0] < 0.8, 100.0, 0.0)
+    return write_dataset(root, cameras=["observation.images.front", "observation.images.wrist"], size=(32, 32), fps=30,
+                         robot_type=robot_type, episodes=[(actions, "pick up the cube")], state_dim=6, video=False,
+                         seed=seed)
+
+
+@pytest.mark.slow
+def test_stock_fine_tuning_of_a_mixture_checkpoint_on_a_robot_its_table_names(tiny_vlm, tmp_path):
+    from lerobot_vlact.data.mixture import build_mixture
+
+    cams = {"observation.images.front": "observation.images.cam0", "observation.images.wrist": "observation.images.cam1"}
+    build_mixture({"repo_id": "local/mix", "root": str(tmp_path / "mix"), "image_size": [32, 32], "chunk_size": 4,
+                   "cameras": list(cams.values()),
+                   "sources": [{"root": str(so100_like(tmp_path / "a", "so100", 0)), "embodiment": str(SO100),
+                                "weight": 1, "cameras": cams}]})
+    run([str(BIN / "lerobot-train"), "--policy.type=vlact", f"--policy.vlm_name_or_path={tiny_vlm}",
+         "--policy.chunk_size=4", "--dataset.repo_id=local/mix", f"--dataset.root={tmp_path / 'mix'}",
+         f"--output_dir={tmp_path / 'pre'}", "--steps=2", "--save_freq=2", *TINY])
+    model = tmp_path / "pre" / "checkpoints" / "last" / "pretrained_model"
+    rename = '--rename_map={"observation.images.front": "observation.images.cam0", "observation.images.wrist": "observation.images.cam1"}'
+    log = run([str(BIN / "lerobot-train"), f"--policy.path={model}", "--dataset.repo_id=local/so100",
+               f"--dataset.root={so100_like(tmp_path / 'b', 'so100_follower', 1)}", rename,
+               f"--output_dir={tmp_path / 'tuned'}", "--steps=2", "--save_freq=2", *TINY])
+    assert "acting embodiment 'so100_follower' -> 'so100_joints' (from the checkpoint's embodiment table)" in log
+    stored = json.loads((tmp_path / "tuned" / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
+    assert stored["embodiment"] == "so100_follower" and stored["embodiment_spec"]["name"] == "so100_joints"
+    assert stored["mixture_embodiments"] is None and stored["embodiment_spec"]["gripper_range"] == [100.0, 0.0]
