@@ -22,6 +22,7 @@ from lerobot_vlact.feature_names import feature_names
 
 from .configuration_vlact import PRETRAINING_ONLY
 from .dataset_checks import check_embodiment_ids, check_finite, finite_statistics
+from .embodiment_choice import checkpoint_table, file_note, settle_embodiment
 
 logger = logging.getLogger(__name__)
 
@@ -37,12 +38,12 @@ def adopt_dataset(config, dataset_meta) -> list[str]:
         before = [e["name"] for e in config.mixture_embodiments]
         after = [e["name"] for e in table] if table else "none (a single-robot dataset)"
         changes.append(f"embodiment table {before} -> {after} (from the dataset)")
-    config.mixture_embodiments = table
     config.mixture_sources = _mixture_sources(mixture)
-    config.use_layout_normalisation()
     robot_type = getattr(dataset_meta, "robot_type", None)
     if config.embodiment is None and robot_type:
         config.embodiment = str(robot_type)
+    changes += _adopt_embodiment(config, table)
+    config.use_layout_normalisation()
     fps = getattr(dataset_meta, "fps", None)
     if fps and config.dataset_fps not in (None, fps):
         changes.append(f"dataset_fps {config.dataset_fps} -> {fps} (from the dataset)")
@@ -105,6 +106,24 @@ def _mixture_sources(mixture: dict | None) -> list[dict] | None:
     if not sources:
         return None
     return [{key: source.get(key) for key in ("name", "embodiment", "weight")} for source in sources]
+
+
+def _adopt_embodiment(config, table: list[dict] | None) -> list[str]:
+    """A mixture dataset brings its table; a single robot of a layout run is looked up in the
+    checkpoint's own table (a mixture's entry by name or alias) before the built-ins."""
+    known = checkpoint_table(config)
+    config.mixture_embodiments = table
+    if table:
+        config.embodiment_spec = None
+        return []
+    if not config.action_layout:
+        return []
+    before = config.embodiment_spec
+    acting = settle_embodiment(config, known)
+    if acting.spec() == before:
+        return file_note(config)
+    source = "the checkpoint's embodiment table" if acting in known else "the built-ins"
+    return [*file_note(config), f"acting embodiment {config.embodiment!r} -> '{acting.name}' (from {source})"]
 
 
 def _finite_action_statistics(dataset_meta, root) -> None:
