@@ -81,6 +81,7 @@ def train(tiny_vlm: str, repo_id: str, root: Path, out: Path) -> None:
     assert "loss" in last and "nan" not in last, last
 
 
+@pytest.mark.subprocess
 @pytest.mark.slow
 def test_delete_episodes_keeps_the_table_and_the_weights_and_the_copy_trains(mixture, tiny_vlm, tmp_path):
     out = tmp_path / "deleted"
@@ -95,6 +96,7 @@ def test_delete_episodes_keeps_the_table_and_the_weights_and_the_copy_trains(mix
     train(tiny_vlm, "local/deleted", out, tmp_path / "run")
 
 
+@pytest.mark.subprocess
 @pytest.mark.slow
 def test_split_halves_and_their_merge_keep_the_table_and_train(mixture, tiny_vlm, tmp_path):
     run([EDIT, "--repo_id=local/mixture", f"--root={mixture}", f"--new_root={tmp_path / 'split'}",
@@ -126,6 +128,7 @@ def test_split_halves_and_their_merge_keep_the_table_and_train(mixture, tiny_vlm
     train(tiny_vlm, "local/merged", merged, tmp_path / "run_merged")
 
 
+@pytest.mark.subprocess
 @pytest.mark.slow
 def test_a_merge_of_mixtures_with_different_tables_is_refused_naming_both(mixture, tmp_path):
     other = tmp_path / "other"  # the same mixture but for its table's order (as if built with the sources swapped)
@@ -156,6 +159,7 @@ def test_a_mixture_built_before_the_table_was_in_info_json_reads_its_file(mixtur
     assert [e["name"] for e in meta["embodiments"]] == TABLE and "local/agilex" in meta["report"]
 
 
+@pytest.mark.subprocess
 @pytest.mark.slow
 def test_an_edited_copy_of_a_mixture_built_before_says_how_to_restore_its_file(mixture, tmp_path):
     old = tmp_path / "old"

@@ -30,6 +30,7 @@ def sample_error(policy, batch, noise) -> dict[str, float]:
     }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("heads", HEAD_SETS, ids="+".join)
 def test_heads_overfit_one_batch_and_flow_samples_approach_targets(tiny_vlm, heads):
     policy, pre = build(tiny_vlm, heads, flow_noise_draws=8)

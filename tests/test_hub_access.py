@@ -93,6 +93,8 @@ def test_only_a_training_run_checks(tiny_vlm, tmp_path):
         VLActPolicy(make_config(tiny_vlm, push_to_hub=True, repo_id="me/test"), dataset_meta=meta)
 
 
+@pytest.mark.subprocess
+@pytest.mark.libero
 @pytest.mark.slow
 def test_lerobot_train_refuses_before_the_first_step(tiny_vlm, libero_demo, tmp_path):
     import subprocess

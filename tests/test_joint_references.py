@@ -146,6 +146,7 @@ def test_the_preprocessor_keeps_the_raw_state_before_normalising(tmp_path):
     torch.testing.assert_close(batch["observation.state"], torch.tensor([[1.8, -1.8, -2.4, -1.4, -2.8, -1.0]]))
 
 
+@pytest.mark.subprocess
 @pytest.mark.slow
 def test_an_arm_trained_past_180_degrees_is_commanded_past_180(tiny_vlm, tmp_path):
     """Recorded 170 -> 190 (mostly 190): the restored policy answers near 190, where the old wrap

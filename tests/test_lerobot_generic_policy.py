@@ -85,6 +85,7 @@ def test_save_and_load_pretrained(dummy_dataset_metadata, tiny_vlm, tmp_path):
     torch.testing.assert_close(list(policy.parameters()), list(loaded.parameters()), rtol=0, atol=0)
 
 
+@pytest.mark.subprocess
 @pytest.mark.slow
 def test_the_generic_tests_pass_with_datasets_imported_before_the_plugin():
     """As in LeRobot's own test session, where `datasets` is loaded before `vlact` is registered."""

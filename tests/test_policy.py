@@ -24,6 +24,7 @@ def policy_and_processors(tiny_vlm):
     return policy, pre, post
 
 
+@pytest.mark.slow
 def test_oft_overfits_one_batch(policy_and_processors):
     policy, pre, _ = policy_and_processors
     batch = pre(make_batch())

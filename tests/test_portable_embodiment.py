@@ -163,6 +163,7 @@ def chunk_of(model_dir: Path):
         return policy.predict_action_chunk(pre(make_batch(batch_size=1, with_action=False))), policy
 
 
+@pytest.mark.subprocess
 @pytest.mark.slow
 def test_a_checkpoint_trained_with_an_embodiment_file_needs_it_no_more(tiny_vlm, tmp_path, monkeypatch):
     data = libero_like(tmp_path / "libero", tasks=("put the alphabet soup in the basket",))
@@ -191,6 +192,7 @@ def test_a_checkpoint_trained_with_an_embodiment_file_needs_it_no_more(tiny_vlm,
     assert torch.equal(before, after)  # OFT is deterministic: the same actions
 
 
+@pytest.mark.subprocess
 @pytest.mark.slow
 def test_use_amp_is_named_in_the_training_log(tiny_vlm, tmp_path):
     data = libero_like(tmp_path / "libero", tasks=("pick up the ketchup",))
@@ -214,6 +216,7 @@ def so100_like(root: Path, robot_type: str, seed: int) -> Path:
                          seed=seed)
 
 
+@pytest.mark.subprocess
 @pytest.mark.slow
 def test_stock_fine_tuning_of_a_mixture_checkpoint_on_a_robot_its_table_names(tiny_vlm, tmp_path):
     from lerobot_vlact.data.mixture import build_mixture

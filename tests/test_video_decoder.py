@@ -26,6 +26,7 @@ def torchcodec_loads() -> bool:
     return python("import torchcodec").returncode == 0
 
 
+@pytest.mark.subprocess
 def test_lerobot_picks_its_decoder_with_a_one_line_warning_through_the_plugin(torchcodec_loads):
     result = python(f"import lerobot_policy_vlact; import lerobot.datasets.lerobot_dataset; {PROBE}")
     assert result.returncode == 0, result.stderr[-3000:]
@@ -68,6 +69,7 @@ DATASETS_PATH = (
 )
 
 
+@pytest.mark.subprocess
 @pytest.mark.slow
 @pytest.mark.parametrize("first", ["datasets", "lerobot_vlact"])
 def test_datasets_casts_and_builds_after_the_plugin_is_imported(first):
@@ -82,6 +84,7 @@ def test_datasets_casts_and_builds_after_the_plugin_is_imported(first):
     ]
 
 
+@pytest.mark.subprocess
 def test_video_dataset_decodes_with_the_default_backend(tmp_path, torchcodec_loads):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
