@@ -32,7 +32,7 @@ Expect = str | tuple[str, ...]  # a fact: one string, or alternatives (any one w
 @dataclass
 class Probe:
     name: str
-    issue: str  # the issue-12 item it comes from ("1".."8"), or "own"
+    issue: str  # the issue-12 item it comes from ("1".."8"), issue 19's ("19.1".."19.7"), or "own"
     given: str  # the input, in words
     cmd: list[str] | Callable[[], tuple[int, str]]  # a command, or a runner giving (exit code, output)
     expect: tuple[Expect, ...] = ()

@@ -31,6 +31,7 @@ from probe_checks import (Interrupt, episode_saved, files_exist, finite_training
                           torchcodec_control)
 from probe_fixtures import REPO, SMALL_POLICY, TRAIN_LOOP, Fixtures, cli, make_fixtures, write_yaml
 from probe_report import report
+from probes_first_hour import first_hour_probes
 from probe_runner import Probe, run_probe
 
 ARM_KINDS = "[eef, eef, eef, eef, eef, eef, gripper]"
@@ -379,6 +380,7 @@ def probes(fx: Fixtures) -> list[Probe]:
               "(offline; LeRobot's own path)", train(fx, missing_dataset, out("dataset_missing")),
               expect=(str(missing_dataset),), absent=(missing_dataset, checkpoints(out("dataset_missing")))))
 
+    found += first_hour_probes(fx, runs, inputs, elsewhere)  # issue 19, items 19.1-19.7
     # 3. self-contained checkpoints (last: the backbone folder is deleted here)
     add(Probe("checkpoint_other_cwd", "3", "vlact-plot-actions of the checkpoint (trained with "
               "`--policy.vlm_name_or_path=my_backbone`, relative) from another working directory: must predict "
