@@ -229,7 +229,7 @@ def first_hour_probes(fx: Fixtures, runs: Path, inputs: Path, elsewhere: Path) -
 
     add(Probe("use_amp_named", "19.7", "lerobot-train `--policy.use_amp=true` (must train, and say that VLAct's "
               "precision is --policy.dtype)", train(fx, fx.libero, runs / "use_amp", "--policy.use_amp=true"),
-              cwd=elsewhere, works=True, after=use_amp_named, show="use_amp"))
+              cwd=elsewhere, works=True, after=use_amp_named, show=r"use_amp.*--policy\.dtype"))
     add(Probe("chunk_size_alone", "19.7", "lerobot-train `--policy.chunk_size=4` without --policy.n_action_steps "
               "(must train)", train(fx, fx.libero, runs / "chunk_alone", drop=("--policy.n_action_steps",)),
               cwd=elsewhere, works=True, show=r"\bloss:"))
