@@ -69,6 +69,7 @@ def draw_captions(rank: int, world_size: int, port: int, vlm: str, captions: str
         dist.destroy_process_group()
 
 
+@pytest.mark.slow
 def test_ranks_and_their_workers_draw_disjoint_caption_samples(tiny_vlm, tmp_path):
     captions = write_llava(tmp_path, n=40)  # 20 a rank: the 4 drawn batches and the workers' read-ahead stay in one epoch
     log_dir = tmp_path / "reads"

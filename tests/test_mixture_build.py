@@ -95,6 +95,7 @@ def built(sources, tmp_path_factory):
     return base / "w1", base / "w2", info
 
 
+@pytest.mark.slow
 def test_two_workers_build_exactly_the_mixture_of_one(built):
     one, two, info = built
     assert_same_mixture(one, two)
@@ -106,6 +107,7 @@ def test_two_workers_build_exactly_the_mixture_of_one(built):
     assert not partial_folder(one).exists() and not partial_folder(two).exists()
 
 
+@pytest.mark.slow
 def test_the_mixture_keeps_nan_on_unsupervised_slots_through_lerobots_aggregation(built):
     from lerobot.datasets.aggregate import aggregate_datasets
 

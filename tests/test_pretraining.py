@@ -148,6 +148,7 @@ def test_freeze_llm_layers_errors(tiny_vlm):
 
 
 # ---- caption co-training ---------------------------------------------------------------------
+@pytest.mark.slow
 def test_caption_loss_falls_by_half_in_100_steps(tiny_vlm, tmp_path):
     data = write_llava(tmp_path)
     # Vision frozen; the 2-layer tiny LLM stays trainable (with half of it and the tied lm_head
