@@ -226,7 +226,7 @@ class VLActConfig(PreTrainedConfig):
     peft_vision_tower: bool = False
 
     # Native joint references: which turn a predicted joint angle comes back in (filled by the
-    # training run from its dataset, like dataset_fps; see training_start.joint_references).
+    # training run from its dataset, like dataset_fps; see training_start._adopt_joint_references).
     action_range_centre: list[float] | None = None
     action_state_index: list[int] | None = None
 
