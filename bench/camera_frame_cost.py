@@ -21,7 +21,7 @@ from pathlib import Path
 
 import av
 
-from lerobot_vlact.data.mixture_frames import resize
+from lerobot_vlact.data.mixture.frames import resize
 
 
 def timed(work):

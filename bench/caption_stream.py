@@ -105,7 +105,7 @@ def write_llava_json(path: Path, rows: int) -> None:
 
 def measure_index(source: str) -> dict:
     """Only the index of a LLaVA JSON: its build time and the memory it adds."""
-    from lerobot_vlact.data.caption_sources import open_caption_source
+    from lerobot_vlact.data.captions.sources import open_caption_source
 
     rss_before = rss_mb()
     start = time.perf_counter()
@@ -120,9 +120,9 @@ def measure(source: str, workers: int, batches: int) -> dict:
     if workers == 0:
         torch.set_num_threads(1)  # as in a DataLoader worker: one worker's work, in this process
 
-    from lerobot_vlact.data.caption_stream import build_caption_stream
+    from lerobot_vlact.data.captions.stream import build_caption_stream
     from lerobot_vlact.policies.vlact.configuration_vlact import VLActConfig
-    from lerobot_vlact.tools.tiny_backbone import make_tokenizer
+    from lerobot_vlact.testing.tiny_backbone import make_tokenizer
 
     tokenizer = make_tokenizer()
     config = VLActConfig(caption_data=source, caption_batch_size=8, caption_num_workers=workers, device="cpu")

@@ -38,7 +38,7 @@ from lerobot.policies.rtc.configuration_rtc import RTCConfig  # noqa: E402
 from lerobot_vlact import make_vlact_pre_post_processors  # noqa: E402
 from lerobot_vlact.policies.vlact.compile import compile_policy  # noqa: E402
 from lerobot_vlact.policies.vlact.heads.checkpointing import enable_head_checkpointing  # noqa: E402
-from lerobot_vlact.tools.host_syncs import HostSyncs  # noqa: E402
+from lerobot_vlact.testing.host_syncs import HostSyncs  # noqa: E402
 
 HEADS = ["oft", "pi", "gr00t"]
 

@@ -28,7 +28,7 @@ from lerobot.policies.rtc.configuration_rtc import RTCConfig
 
 from lerobot_vlact import VLActConfig, VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.policies.vlact.heads import HEAD_BUILDERS
-from lerobot_vlact.tools.tiny_backbone import make_config, make_tiny_backbone, make_tokenizer
+from lerobot_vlact.testing.tiny_backbone import make_config, make_tiny_backbone, make_tokenizer
 
 sys.path.insert(0, str(Path(__file__).parent))
 from common import interleaved, timed, training_step  # noqa: E402

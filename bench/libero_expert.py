@@ -19,8 +19,8 @@ import time
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from lerobot_vlact.sim.pick_place_expert import PickPlaceExpert
-from lerobot_vlact.sim.record_libero_demo import SceneObjects, make_eval_envs
+from lerobot_vlact.demo.pick_place_expert import PickPlaceExpert
+from lerobot_vlact.demo.record_libero_demo import SceneObjects, make_eval_envs
 
 SETTLE, HOLD = 10, 25
 

@@ -191,7 +191,7 @@ def main() -> None:
         build(name, source, workers, pin)
     old = old_builder(args.old_commit, out / "old_code")
     shutil.rmtree(out / "mix_old", ignore_errors=True)
-    run = timed_run([sys.executable, "-c", "from lerobot_vlact.data.mixture import main; main()",
+    run = timed_run([sys.executable, "-c", "from lerobot_vlact.data.mixture.cli import main; main()",
                      str(mixture_yaml(out / "old.yaml", sources["small"], out / "mix_old", old=True))],
                     env={**os.environ, "PYTHONPATH": str(old)}, cwd=old)  # cwd: not this checkout's package
     results["old_small"] = {"frames": frames["small"], "seconds": run["seconds"],

@@ -35,7 +35,7 @@ def four_b_counts() -> dict:
     from transformers import Qwen3VLForConditionalGeneration
 
     from lerobot_vlact.policies.vlact.freezing import freeze_backbone
-    from lerobot_vlact.tools.tiny_backbone import make_config, make_tokenizer
+    from lerobot_vlact.testing.tiny_backbone import make_config, make_tokenizer
 
     with torch.device("meta"):
         vlm = Qwen3VLForConditionalGeneration._from_config(make_config(make_tokenizer(), "4b"))
@@ -65,7 +65,7 @@ def measure(variant: str, steps: int) -> dict:
     from heads import PROXY_HEADS, policy_config
 
     from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
-    from lerobot_vlact.tools.tiny_backbone import make_tiny_backbone
+    from lerobot_vlact.testing.tiny_backbone import make_tiny_backbone
 
     options = dict(VARIANTS[variant])
     device = "cuda" if torch.cuda.is_available() else "cpu"

@@ -14,7 +14,7 @@ from pathlib import Path
 import torch
 
 from lerobot_vlact import VLActConfig, VLActPolicy
-from lerobot_vlact.tools.tiny_backbone import make_config, make_processor, make_tokenizer
+from lerobot_vlact.testing.tiny_backbone import make_config, make_processor, make_tokenizer
 
 
 def random_policy(size: str, device: str, **fields) -> VLActPolicy:

@@ -27,7 +27,7 @@ def measure(size: str, steps: int, batch_size: int, chunk: int, dtype: str) -> d
     from lerobot.configs.types import FeatureType, PolicyFeature
 
     from lerobot_vlact import VLActConfig, VLActPolicy, make_vlact_pre_post_processors
-    from lerobot_vlact.tools.tiny_backbone import make_tiny_backbone
+    from lerobot_vlact.testing.tiny_backbone import make_tiny_backbone
 
     device = "cuda" if torch.cuda.is_available() else "cpu"
     cams = ("observation.images.image", "observation.images.image2")

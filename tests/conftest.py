@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from factories import BIN, SIZE, run
 
-from lerobot_vlact.tools.tiny_backbone import make_tiny_backbone
+from lerobot_vlact.testing.tiny_backbone import make_tiny_backbone
 
 
 @pytest.fixture(scope="session")

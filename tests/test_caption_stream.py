@@ -18,10 +18,10 @@ from test_cli import train_args
 from test_pretraining import write_llava
 from transformers import AutoTokenizer
 
-from lerobot_vlact.data import caption_sources, json_offsets
-from lerobot_vlact.data.caption_checkpoint import STATE_FILE, restore_caption_state, save_caption_state
-from lerobot_vlact.data.caption_sources import open_caption_source
-from lerobot_vlact.data.caption_stream import ShardedShuffle, build_caption_stream
+from lerobot_vlact.data.captions import offsets as json_offsets, sources as caption_sources
+from lerobot_vlact.data.captions.checkpoint import STATE_FILE, restore_caption_state, save_caption_state
+from lerobot_vlact.data.captions.sources import open_caption_source
+from lerobot_vlact.data.captions.stream import ShardedShuffle, build_caption_stream
 
 FEATURES = datasets.Features({"image": datasets.Image(), "caption": datasets.Value("string")})
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from lerobot_vlact.data.cleaning import GripperFit, clean_episode, is_valid_task
+from lerobot_vlact.data.mixture.cleaning import GripperFit, clean_episode, is_valid_task
 from lerobot_vlact.embodiments import get_embodiment
 
 DROID, LIBERO, AGILEX = get_embodiment("franka"), get_embodiment("franka_libero"), get_embodiment("agilex")

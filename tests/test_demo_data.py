@@ -14,8 +14,8 @@ import pytest
 from factories import BIN, ENV, run
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from lerobot_vlact.sim.bimanual_demo import CAMERAS, GRIPPERS, MOTORS, WRIST_ROTATE, make_bimanual_demo
-from lerobot_vlact.sim.pick_place_expert import PickPlaceExpert
+from lerobot_vlact.demo.bimanual_demo import CAMERAS, GRIPPERS, MOTORS, WRIST_ROTATE, make_bimanual_demo
+from lerobot_vlact.demo.pick_place_expert import PickPlaceExpert
 
 LIBERO_FPS = 20
 
@@ -84,7 +84,7 @@ def test_expert_commands_stay_capped_and_smooth_on_a_point_mass():
 @pytest.fixture(scope="module")
 def bimanual(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("bimanual") / "agilex"
-    run([sys.executable, "-m", "lerobot_vlact.sim.bimanual_demo", str(root), "--episodes", "2", "--frames", "40"])
+    run([sys.executable, "-m", "lerobot_vlact.demo.bimanual_demo", str(root), "--episodes", "2", "--frames", "40"])
     return root
 
 
@@ -137,7 +137,7 @@ def test_bimanual_generator_is_deterministic_and_refuses_to_overwrite(bimanual, 
 
     kept = tmp_path / "again" / "notes.txt"
     kept.write_text("mine")
-    result = subprocess.run([sys.executable, "-m", "lerobot_vlact.sim.bimanual_demo", str(tmp_path / "again")],
+    result = subprocess.run([sys.executable, "-m", "lerobot_vlact.demo.bimanual_demo", str(tmp_path / "again")],
                             env=ENV, capture_output=True, text=True)
     assert result.returncode != 0 and "already exists; pass --overwrite" in result.stderr
     assert kept.read_text() == "mine"

@@ -47,8 +47,8 @@ def draw_captions(rank: int, world_size: int, port: int, vlm: str, captions: str
     dist.init_process_group("gloo", rank=rank, world_size=world_size)
     try:
         from lerobot_vlact import VLActPolicy
-        from lerobot_vlact.data import caption_stream
-        from lerobot_vlact.data.caption_stream import build_caption_stream
+        from lerobot_vlact.data.captions import stream as caption_stream
+        from lerobot_vlact.data.captions.stream import build_caption_stream
 
         load = caption_stream.CaptionDataset.__getitem__
 

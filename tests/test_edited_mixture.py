@@ -15,11 +15,11 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from datasets_like import agilex_like, libero_like
+from lerobot_vlact.testing.datasets_like import agilex_like, libero_like
 from factories import BIN, ENV, TINY_HEAD_FLAGS, run
 
-from lerobot_vlact.data.mixture import build_mixture
-from lerobot_vlact.data.mixture_format import (
+from lerobot_vlact.data.mixture.cli import build_mixture
+from lerobot_vlact.data.mixture.format import (
     EMBODIMENT_COLUMN,
     TABLE_KEY,
     WEIGHT_COLUMN,
@@ -118,9 +118,9 @@ def test_split_halves_and_their_merge_keep_the_table_and_train(mixture, tiny_vlm
     # LeRobot's merge turns the NaN of unsupervised slots into null; the check says so and how to restore them
     nans = int(np.isnan(actions(mixture)).sum())  # franka rows: no joints; agilex rows: no end effector
     with pytest.raises(ValueError, match=rf"'action' holds {nans} null values .*lerobot-edit-dataset "
-                                         r"--operation.type=merge.*python -m lerobot_vlact.data.nan_repair .*merged"):
+                                         r"--operation.type=merge.*python -m lerobot_vlact.data.mixture.nan_repair .*merged"):
         check_finite(merged, ["action"], ("action",))
-    log = run([str(BIN / "python"), "-m", "lerobot_vlact.data.nan_repair", str(merged)])
+    log = run([str(BIN / "python"), "-m", "lerobot_vlact.data.mixture.nan_repair", str(merged)])
     assert f"{nans} null values restored to NaN" in log
     original = actions(mixture)
     np.testing.assert_array_equal(actions(merged), np.concatenate([original[:12], original[24:36], original[12:24],

@@ -1,6 +1,6 @@
 """Inference asks the host for nothing between the backbone pass and the returned chunk.
 
-Counted on CPU with `lerobot_vlact.tools.host_syncs.HostSyncs` (Tensor.item / tolist / cpu /
+Counted on CPU with `lerobot_vlact.testing.host_syncs.HostSyncs` (Tensor.item / tolist / cpu /
 numpy and bool / int / float of a tensor); the backbone pass itself (Qwen3-VL's position ids and
 vision grid in transformers) is reported, not asserted.
 """
@@ -15,7 +15,7 @@ from factories import TINY_HEADS, make_batch, make_config, make_stats
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.embodiments import get_embodiment
-from lerobot_vlact.tools.host_syncs import HostSyncs
+from lerobot_vlact.testing.host_syncs import HostSyncs
 
 
 def test_the_counter_sees_each_kind_of_sync_and_where_it_came_from():

@@ -14,7 +14,7 @@ from types import SimpleNamespace
 
 import pytest
 import torch
-from datasets_like import DEGREE_ARM_JOINTS, degree_arm_like
+from lerobot_vlact.testing.datasets_like import DEGREE_ARM_JOINTS, degree_arm_like
 from factories import BIN, TINY_HEAD_FLAGS, make_config, run
 from lerobot.configs.types import FeatureType, PolicyFeature
 
@@ -23,7 +23,7 @@ from lerobot_vlact.embodiments import Embodiment
 from lerobot_vlact.policies.vlact.action_layout import ActionLayout
 from lerobot_vlact.policies.vlact.training_start import adopt_dataset
 from lerobot_vlact.processors.raw_state import RAW_STATE_KEY
-from lerobot_vlact.tools.host_syncs import HostSyncs
+from lerobot_vlact.testing.host_syncs import HostSyncs
 
 DEGREE = 0.017453292519943295  # pi / 180, as an embodiment file writes it
 ARM = Embodiment("degree_arm", slots=(0, 1, 2, 3, 4, 5), kinds=("joint",) * 6, units=(DEGREE,) * 6)

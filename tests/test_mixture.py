@@ -8,11 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from datasets_like import agilex_like, droid_like, libero_like
+from lerobot_vlact.testing.datasets_like import agilex_like, droid_like, libero_like
 from factories import BIN, TINY_HEAD_FLAGS, run
 
-from lerobot_vlact.data import mixture_finish
-from lerobot_vlact.data.mixture import build_mixture, partial_folder
+from lerobot_vlact.data.mixture import finish as mixture_finish
+from lerobot_vlact.data.mixture.cli import build_mixture, partial_folder
 
 LIBERO_CAMERAS = {"observation.images.image": "observation.images.cam0", "observation.images.image2": "observation.images.cam1"}
 AGILEX_CAMERAS = {"observation.images.cam_high": "observation.images.cam0", "observation.images.cam_left_wrist": "observation.images.cam1"}
@@ -72,7 +72,7 @@ def test_mixture_merges_different_robots_and_reports_cleaning(mixture):
 
 
 def test_the_command_prints_each_sources_count_of_joints_outside_pi(mixture, tmp_path, monkeypatch, capsys):
-    from lerobot_vlact.data import mixture as command
+    from lerobot_vlact.data.mixture import cli as command
 
     monkeypatch.setattr(command, "build_mixture", lambda *args, **kwargs: mixture[1])  # the build above
     (tmp_path / "mixture.yaml").write_text("repo_id: local/mixture\n")
@@ -95,7 +95,7 @@ def test_the_demo_like_libero_source_without_its_units_is_refused_naming_the_rul
 
 
 def test_a_rule_removing_a_fifth_to_a_half_of_a_source_is_a_named_warning(tmp_path):
-    from datasets_like import droid_actions, write_dataset
+    from lerobot_vlact.testing.datasets_like import droid_actions, write_dataset
 
     rng = np.random.default_rng(4)
     episodes = []

@@ -1,6 +1,6 @@
 """`vlact-build-mixture` at scale: datatrove shards, workers, resume, copied streams, bad input, SLURM, Hub sources.
 
-Sources follow published datasets (tests/datasets_like.py): a LIBERO-like one (PNG images 64x64,
+Sources follow published datasets (lerobot_vlact/testing/datasets_like.py): a LIBERO-like one (PNG images 64x64,
 10 fps, 7-dim actions) and an AgileX-like one (video 48x64, 25 fps, 14-dim actions), so the two
 differ in cameras, image sizes, fps and action dims. One episode per shard makes four shards.
 """
@@ -20,11 +20,11 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import yaml
-from datasets_like import agilex_like, libero_like
+from lerobot_vlact.testing.datasets_like import agilex_like, libero_like
 from factories import BIN, ENV, TINY_HEAD_FLAGS, run
 
-from lerobot_vlact.data import mixture_shard
-from lerobot_vlact.data.mixture import build_mixture, partial_folder
+from lerobot_vlact.data.mixture import shard as mixture_shard
+from lerobot_vlact.data.mixture.cli import build_mixture, partial_folder
 
 CAMERAS = ["observation.images.cam0", "observation.images.cam1"]
 LIBERO_CAMERAS = dict(zip(["observation.images.image", "observation.images.image2"], CAMERAS))

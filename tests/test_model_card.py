@@ -6,14 +6,14 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from datasets_like import agilex_like, libero_like
+from lerobot_vlact.testing.datasets_like import agilex_like, libero_like
 from factories import TINY_HEAD_FLAGS, grant_hub_access
 from huggingface_hub import HfApi, ModelCard
 from lerobot.configs.policies import PreTrainedConfig
 from test_hub import CapturedHub, train_in_process
 from test_mixture import spec
 
-from lerobot_vlact.data.mixture import build_mixture
+from lerobot_vlact.data.mixture.cli import build_mixture
 from lerobot_vlact.policies.vlact.model_card import hub_base_model
 
 TINY = ["--policy.dtype=float32", "--policy.device=cpu", "--policy.chunk_size=4", "--policy.n_action_steps=4",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from datasets_like import libero_like
+from lerobot_vlact.testing.datasets_like import libero_like
 
 from lerobot_vlact.tools.plot_actions import dimension_labels, plot
 

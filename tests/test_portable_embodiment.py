@@ -12,7 +12,7 @@ from types import SimpleNamespace
 
 import pytest
 import torch
-from datasets_like import libero_like
+from lerobot_vlact.testing.datasets_like import libero_like
 from factories import BIN, TINY_HEAD_FLAGS, make_batch, make_config, run
 
 from lerobot_vlact import VLActConfig
@@ -205,7 +205,7 @@ def test_use_amp_is_named_in_the_training_log(tiny_vlm, tmp_path):
 def so100_like(root: Path, robot_type: str, seed: int) -> Path:
     """A LeRobot SO-100 recording's conventions: 6 dims, joints in degrees, gripper 100 open .. 0 closed."""
     import numpy as np
-    from datasets_like import write_dataset
+    from lerobot_vlact.testing.datasets_like import write_dataset
 
     t = np.linspace(0, 1, 30)[:, None]
     actions = np.zeros((30, 6))
@@ -219,7 +219,7 @@ def so100_like(root: Path, robot_type: str, seed: int) -> Path:
 @pytest.mark.subprocess
 @pytest.mark.slow
 def test_stock_fine_tuning_of_a_mixture_checkpoint_on_a_robot_its_table_names(tiny_vlm, tmp_path):
-    from lerobot_vlact.data.mixture import build_mixture
+    from lerobot_vlact.data.mixture.cli import build_mixture
 
     cams = {"observation.images.front": "observation.images.cam0", "observation.images.wrist": "observation.images.cam1"}
     build_mixture({"repo_id": "local/mix", "root": str(tmp_path / "mix"), "image_size": [32, 32], "chunk_size": 4,

@@ -11,8 +11,8 @@ from factories import adamw, make_batch, make_config, make_stats
 from PIL import Image
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
-from lerobot_vlact.data.caption_sources import open_caption_source
-from lerobot_vlact.data.caption_stream import CaptionDataset, ShardedShuffle
+from lerobot_vlact.data.captions.sources import open_caption_source
+from lerobot_vlact.data.captions.stream import CaptionDataset, ShardedShuffle
 
 
 def build(tiny_vlm, seed=0, **overrides):

@@ -14,11 +14,11 @@ from pathlib import Path
 
 import pytest
 import torch
-from datasets_like import agilex_like, droid_like, libero_like
+from lerobot_vlact.testing.datasets_like import agilex_like, droid_like, libero_like
 from factories import BIN, TINY_HEAD_FLAGS, run
 from test_pretraining import write_llava
 
-from lerobot_vlact.data.mixture import build_mixture
+from lerobot_vlact.data.mixture.cli import build_mixture
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 TINY = ["--policy.dtype=float32", "--policy.device=cpu", "--policy.oft_hidden_dim=64", *TINY_HEAD_FLAGS,

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
-from datasets_like import libero_actions, write_dataset
+from lerobot_vlact.testing.datasets_like import libero_actions, write_dataset
 from factories import BIN, ENV, TINY_HEADS, make_batch, make_config, make_stats, run
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
@@ -84,7 +84,7 @@ def test_a_mixture_build_interrupted_three_times_leaves_no_root_and_a_rerun_comp
     import time
 
     import yaml
-    from datasets_like import agilex_like, libero_like
+    from lerobot_vlact.testing.datasets_like import agilex_like, libero_like
 
     libero = libero_like(tmp_path / "libero", tasks=("pick up the soup", "pick up the ketchup"), steps=40)
     agilex = agilex_like(tmp_path / "agilex", tasks=("fold the towel", "stack the cups"), steps=40)

@@ -8,8 +8,8 @@ import subprocess
 import pytest
 from factories import BIN, ENV, folder_digest
 
-from lerobot_vlact.tools import tiny_backbone
-from lerobot_vlact.tools.tiny_backbone import make_tiny_backbone
+from lerobot_vlact.testing import tiny_backbone
+from lerobot_vlact.testing.tiny_backbone import make_tiny_backbone
 
 
 @pytest.fixture()

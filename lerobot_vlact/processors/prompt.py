@@ -16,7 +16,7 @@ from lerobot.configs.types import PipelineFeatureType, PolicyFeature
 from lerobot.lerobot_types import TransitionKey
 from lerobot.processor import ProcessorStep, ProcessorStepRegistry
 
-from lerobot_vlact.data.mixture_format import EMBODIMENT_COLUMN
+from lerobot_vlact.data.mixture.format import EMBODIMENT_COLUMN
 
 PROMPT_KEY = "vlact_prompt"
 EMBODIMENT_INDEX_KEY = "vlact_embodiment_index"

@@ -37,7 +37,7 @@ from lerobot_vlact.policies.vlact.backbone import load_tokenizer
 from lerobot_vlact.policies.vlact.backbone_files import save_backbone_files
 from lerobot_vlact.policies.vlact.configuration_vlact import VLActConfig
 from lerobot_vlact.policies.vlact.processor_vlact import make_vlact_pre_post_processors
-from lerobot_vlact.tools.output_folder import check_output_folder, new_output_folder
+from lerobot_vlact.output_folder import check_output_folder, new_output_folder
 
 SOURCE_PREFIX = "qwen_vl_interface.model."
 TARGET_PREFIX = "backbone.vlm."

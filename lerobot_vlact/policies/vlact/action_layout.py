@@ -23,7 +23,7 @@ import torch
 from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor, nn
 
-from lerobot_vlact.data.mixture_format import EMBODIMENT_COLUMN, WEIGHT_COLUMN
+from lerobot_vlact.data.mixture.format import EMBODIMENT_COLUMN, WEIGHT_COLUMN
 from lerobot_vlact.embodiments import LAYOUT_DIM, Embodiment, find_embodiment, wrap_angle
 from lerobot_vlact.embodiments.layout import layout_to_native
 from lerobot_vlact.processors.prompt import EMBODIMENT_INDEX_KEY

@@ -13,7 +13,7 @@ from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 from lerobot.policies.rtc.configuration_rtc import RTCConfig
 from lerobot.utils.constants import ACTION
 
-from lerobot_vlact.data.mixture_format import COLUMN_PREFIX
+from lerobot_vlact.data.mixture.format import COLUMN_PREFIX
 from lerobot_vlact.embodiments import LAYOUT_DIM
 
 from .config_errors import cli_visible_errors
@@ -72,7 +72,7 @@ class VLActConfig(PreTrainedConfig):
             mapped in for training and back for the environment). Mixture datasets from
             `vlact-build-mixture` always use it.
         mixture_embodiments: the embodiment table of a mixture dataset (filled from its metadata
-            by every training run, see data/mixture_format.py; leave unset).
+            by every training run, see data/mixture/format.py; leave unset).
         mixture_sources: the mixture's sources as {"name", "embodiment", "weight"} (its mixture
             weights; filled with the table, for the model card; leave unset).
         dataset_fps: control rate of the training data (filled from the dataset): the layout's
@@ -108,7 +108,7 @@ class VLActConfig(PreTrainedConfig):
         flow_beta_alpha, flow_beta_beta, flow_time_scale: t = scale * (1 - s), s ~ Beta(alpha, beta).
         caption_data: image-caption (or other VLM) data co-trained at every step with the VLM's
             own cross-entropy on assistant tokens: LLaVA-style .json/.jsonl, a `datasets` folder
-            or parquet (see `lerobot_vlact/data/caption_records.py`). None: no caption stream.
+            or parquet (see `lerobot_vlact/data/captions/records.py`). None: no caption stream.
         caption_image_root: folder the LLaVA image paths are relative to (default: the file's).
         caption_loss_weight: w in L = L_action + w * L_caption (paper 0.5; authors' run 0.2).
         caption_batch_size, caption_num_workers: the stream's per-rank batch and loader workers.

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_vlact.data.mixture_format import EMBODIMENT_COLUMN
+from lerobot_vlact.data.mixture.format import EMBODIMENT_COLUMN
 
 logger = logging.getLogger(__name__)
 SHOWN = 5  # offending frames named in an error
@@ -35,7 +35,7 @@ def _columns(path: Path, keys: list[str]) -> dict[str, np.ndarray]:
                     f"dataset {path.parents[2]}: '{key}' holds {flat.null_count} null values in {path.name}; expected "
                     f"numbers (LeRobot's reader cannot load a null). LeRobot's aggregation, as in lerobot-edit-dataset "
                     f"--operation.type=merge, turns NaN into null: restore them with "
-                    f"`python -m lerobot_vlact.data.nan_repair {path.parents[2]}`")
+                    f"`python -m lerobot_vlact.data.mixture.nan_repair {path.parents[2]}`")
             values = flat.to_numpy(zero_copy_only=False).astype(np.float64)
             out[key] = values.reshape(len(column), -1)
         else:

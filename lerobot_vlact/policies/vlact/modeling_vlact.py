@@ -23,8 +23,8 @@ from lerobot.utils.constants import OBS_STATE
 from lerobot.utils.device_utils import resolve_safetensors_device
 from torch import Tensor, nn
 
-from lerobot_vlact.data.caption_checkpoint import restore_caption_state, save_caption_state
-from lerobot_vlact.data.caption_stream import CaptionStream, build_caption_stream
+from lerobot_vlact.data.captions.checkpoint import restore_caption_state, save_caption_state
+from lerobot_vlact.data.captions.stream import CaptionStream, build_caption_stream
 from lerobot_vlact.processors.prompt import PROMPT_KEY
 from lerobot_vlact.processors.raw_state import RAW_STATE_KEY
 from lerobot_vlact.prompt_text import format_prompt

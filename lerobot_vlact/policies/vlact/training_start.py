@@ -17,7 +17,7 @@ import numpy as np
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from lerobot_vlact.data.mixture_format import read_mixture_metadata
+from lerobot_vlact.data.mixture.format import read_mixture_metadata
 from lerobot_vlact.feature_names import feature_names
 
 from .configuration_vlact import PRETRAINING_ONLY

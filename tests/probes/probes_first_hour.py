@@ -2,8 +2,8 @@
 
 One probe (at least) per item of issue 19, its "item" column "19.1" ... "19.7". Each runs the
 commands a user would (`python -c "import datasets; ..."`, `lerobot-train`, `lerobot-edit-dataset`,
-`vlact-plot-actions`) on the bench's scratch inputs (bench/probe_fixtures.py) plus a 6-joint arm
-recorded in degrees whose first joint runs 170 -> 190 (tests/datasets_like.py `degree_arm_like`)
+`vlact-plot-actions`) on the bench's scratch inputs (tests/probes/probe_fixtures.py) plus a 6-joint arm
+recorded in degrees whose first joint runs 170 -> 190 (lerobot_vlact/testing/datasets_like.py `degree_arm_like`)
 and its embodiment file (units pi/180). A probe made of several commands is a runner: it stops at
 the first command that fails and gives that exit code; its check (`after=`) reads what the last
 one printed. `python -c` runs from a scratch folder, so the package under test is the one on
@@ -19,7 +19,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from datasets_like import degree_arm_like
+from lerobot_vlact.testing.datasets_like import degree_arm_like
 from probe_fixtures import ENV, SMALL_POLICY, TRAIN_LOOP, Fixtures, cli
 from probe_runner import TIMED_OUT, Probe, message_text
 

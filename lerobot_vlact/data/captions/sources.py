@@ -5,7 +5,7 @@ What each holds in memory: LLaVA JSON/JSONL 16 bytes per sample (start and end b
 one entry per row group plus, per process, the last row groups read (about
 `PARQUET_CACHE_BYTES`, at least two row groups). `block_sizes` tells the sampler which rows are read together (parquet row
 groups; None: every row is read alone). Sources are opened lazily per process, so they survive
-the fork into DataLoader workers. Formats and the bad-sample rule: `caption_records.py`.
+the fork into DataLoader workers. Formats and the bad-sample rule: `records.py`.
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .caption_records import TEXT_COLUMNS, llava_record, table_record
-from .json_offsets import jsonl_offsets, list_offsets
+from .records import TEXT_COLUMNS, llava_record, table_record
+from .offsets import jsonl_offsets, list_offsets
 
 PARQUET_CACHE_BYTES = 128 * 2**20
 
@@ -171,7 +171,7 @@ class ParquetSource:
 
 
 def open_caption_source(source: str, image_root: str | None, prompt: str):
-    """The indexed source of `--policy.caption_data` (see `caption_records.py` for the formats)."""
+    """The indexed source of `--policy.caption_data` (see `records.py` for the formats)."""
     path = Path(source).expanduser().resolve()
     if not path.exists():
         raise FileNotFoundError(f"--policy.caption_data: {path} does not exist")

@@ -17,9 +17,9 @@ import sys
 import threading
 from pathlib import Path
 
-from .mixture_finish import FinishMixture
-from .mixture_shard import WriteShard
-from .mixture_spec import SlurmSpec
+from .finish import FinishMixture
+from .shard import WriteShard
+from .spec import SlurmSpec
 
 
 def make_executors(folder: Path, shards: int, workers: int, slurm: SlurmSpec | None, job_name: str):

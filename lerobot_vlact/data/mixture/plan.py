@@ -25,9 +25,9 @@ from pathlib import Path
 from lerobot_vlact.embodiments import LAYOUT_DIM, Embodiment
 
 from .cleaning import RULES, GripperFit, clean_episode, is_valid_task
-from .mixture_format import EMBODIMENT_COLUMN, WEIGHT_COLUMN, embodiment_feature
-from .mixture_sources import OpenedSource, episode_table
-from .mixture_spec import MixtureSpec
+from .format import EMBODIMENT_COLUMN, WEIGHT_COLUMN, embodiment_feature
+from .sources import OpenedSource, episode_table
+from .spec import MixtureSpec
 
 WARN_DISCARD = 0.2
 PLAN_VERSION = 1

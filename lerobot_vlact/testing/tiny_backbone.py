@@ -21,7 +21,7 @@ from transformers import (
     Qwen3VLVideoProcessor,
 )
 
-from lerobot_vlact.tools.output_folder import new_output_folder
+from lerobot_vlact.output_folder import new_output_folder
 
 # Qwen3-VL's special tokens, in the order Qwen assigns their ids (right after the BPE vocab).
 SPECIAL_TOKENS = [

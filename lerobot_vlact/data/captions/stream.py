@@ -4,11 +4,11 @@ drops unknown batch keys, so the auxiliary VLM data has to come from the policy 
 An endless, seeded order (`ShardedShuffle`; 8 bytes per sample of the rank's current epoch)
 deals each epoch's samples to the ranks without overlap; the rank's DataLoader hands every
 sample to exactly one of its workers, which reads it from the indexed source
-(`caption_sources.py`) only then. Parquet sets are shuffled by row group, then row by row within
+(`sources.py`) only then. Parquet sets are shuffled by row group, then row by row within
 windows of row groups that fit the reader's cache, so each row group is read once per window.
-A bad sample raises when drawn, naming its file and index (`caption_records.py`). The position
+A bad sample raises when drawn, naming its file and index (`records.py`). The position
 is `samples_drawn`, the same on every rank; `state_dict()` / `load_state_dict()` carry it over a
-checkpoint (`caption_checkpoint.py`), and the next batch after a restore is the one the
+checkpoint (`checkpoint.py`), and the next batch after a restore is the one the
 uninterrupted stream would have drawn.
 Batches: input_ids / attention_mask / labels (B, L), right-padded, labels -100 except on
 assistant tokens; images (N, 3, H, W) in [0, 1] in order of appearance; index (B,) sample indices.
@@ -25,8 +25,8 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 
 from lerobot_vlact.prompt_text import TURN_END, image_block, turn_opening
 
-from .caption_records import load_image
-from .caption_sources import open_caption_source
+from .records import load_image
+from .sources import open_caption_source
 
 IGNORE = -100
 MIN_BLOCKS_PER_RANK = 4

@@ -1,4 +1,4 @@
-"""Checks for bench/reliability_probes.py: what a run that must work has to show, and the runner
+"""Checks for tests/probes/reliability_probes.py: what a run that must work has to show, and the runner
 that interrupts a mixture build once its partial folder holds written data."""
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """One caption sample -> the record shape {"images": [...], "turns": [(role, text), ...]}, and its pixels.
 
-Accepted sources (`--policy.caption_data`; indexed by `caption_sources.py`):
+Accepted sources (`--policy.caption_data`; indexed by `sources.py`):
 - LLaVA-style conversation JSON (a list) or JSONL (one object per line): {"image": "rel/path.jpg"
   or [paths] (optional: text-only samples have none), "conversations": [{"from": "human"|"user",
   "value": "<image>\\n..."}, {"from": "gpt"|"assistant", "value": "..."}, ...]}; image paths are

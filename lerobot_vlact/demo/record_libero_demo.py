@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_vlact.sim.pick_place_expert import PickPlaceExpert
+from lerobot_vlact.demo.pick_place_expert import PickPlaceExpert
 
 # robosuite forces EGL anyway unless osmesa/glx is requested; be explicit before any import.
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -83,7 +83,7 @@ def _to_frame(pobs: dict) -> dict:
 def make_eval_envs(suite: str, task_ids: list[int], fps: int, max_steps: int, height: int, width: int,
                    hard_reset: bool = True):
     """{task_id: 1-env SyncVectorEnv} and eval's env preprocessor, as ``lerobot-eval`` builds them."""
-    from lerobot_vlact.sim.libero_setup import ensure_libero
+    from lerobot_vlact.demo.libero_setup import ensure_libero
 
     ensure_libero(quiet=True)  # before anything imports libero.libero
 

@@ -28,9 +28,9 @@ from datatrove.pipeline.base import PipelineStep
 
 from lerobot_vlact.embodiments import Embodiment
 
-from .mixture_format import write_mixture_metadata
-from .mixture_plan import read_plan
-from .mixture_shard import SHARD_REPORT, shard_path
+from .format import write_mixture_metadata
+from .plan import read_plan
+from .shard import SHARD_REPORT, shard_path
 
 
 class FinishMixture(PipelineStep):

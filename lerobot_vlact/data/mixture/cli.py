@@ -40,11 +40,11 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from .mixture_format import read_mixture_metadata
-from .mixture_plan import check_losses, clean_source, make_plan, read_plan
-from .mixture_run import Progress, make_executors
-from .mixture_sources import TargetStream, open_source
-from .mixture_spec import MixtureSpec, SlurmSpec, parse_mixture_spec, parse_slurm
+from .format import read_mixture_metadata
+from .plan import check_losses, clean_source, make_plan, read_plan
+from .run import Progress, make_executors
+from .sources import TargetStream, open_source
+from .spec import MixtureSpec, SlurmSpec, parse_mixture_spec, parse_slurm
 
 logger = logging.getLogger(__name__)
 EXECUTORS = ("local", "slurm")
@@ -137,7 +137,7 @@ def main(argv: list[str] | None = None) -> None:
     import yaml
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("mixture", type=Path, help="mixture YAML (see lerobot_vlact/data/mixture_spec.py)")
+    parser.add_argument("mixture", type=Path, help="mixture YAML (see lerobot_vlact/data/mixture/spec.py)")
     parser.add_argument("--workers", type=int, help="shards written at once (default: 1; SLURM: no limit)")
     parser.add_argument("--executor", choices=EXECUTORS, default="local")
     for field, kind in (("partition", str), ("time", str), ("cpus_per_task", int), ("mem_per_cpu_gb", int), ("qos", str)):

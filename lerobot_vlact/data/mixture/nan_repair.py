@@ -1,4 +1,4 @@
-"""`python -m lerobot_vlact.data.nan_repair ROOT`: turn back into NaN the nulls LeRobot's aggregation
+"""`python -m lerobot_vlact.data.mixture.nan_repair ROOT`: turn back into NaN the nulls LeRobot's aggregation
 leaves in a dataset's float list columns (`lerobot-edit-dataset --operation.type=merge` of
 mixtures, whose `action` is NaN on unsupervised slots; see `mixture_finish.restore_nan`).
 
@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .mixture_finish import restore_nan
+from .finish import restore_nan
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -1,7 +1,7 @@
-"""Scratch inputs for bench/reliability_probes.py, made as a user would make them.
+"""Scratch inputs for tests/probes/reliability_probes.py, made as a user would make them.
 
 Under one scratch folder: the tiny backbone (written by `vlact-make-tiny-backbone`), LeRobot
-datasets shaped like LIBERO's and AgileX's (tests/datasets_like.py, `LeRobotDataset.create`), one
+datasets shaped like LIBERO's and AgileX's (lerobot_vlact/testing/datasets_like.py, `LeRobotDataset.create`), one
 with NaN actions and one with inf state, a mixture built by `vlact-build-mixture`, a checkpoint
 trained by `lerobot-train` from a backbone folder typed relative to the run's working directory,
 a run folder in starVLA's released layout, and a LLaVA-style caption set. A setup step that
@@ -21,11 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "tests"))  # the datasets_like helpers (published datasets' conventions)
+REPO = Path(__file__).resolve().parents[2]
 
-import lerobot_policy_vlact  # noqa: E402,F401  (as LeRobot's CLIs do first: quiets the torchcodec probe)
-from datasets_like import agilex_actions, agilex_like, libero_actions, libero_like, write_dataset  # noqa: E402
+import lerobot_policy_vlact  # noqa: F401  (as LeRobot's CLIs do first: quiets the torchcodec probe)
+from lerobot_vlact.testing.datasets_like import agilex_actions, agilex_like, libero_actions, libero_like, write_dataset
 
 BIN = Path(sys.executable).parent
 ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1", "TOKENIZERS_PARALLELISM": "false",

@@ -39,7 +39,7 @@ def report(outcomes: list[Outcome], command: str, seconds: float) -> str:
         "# Reliability: the bad-input count (issue 12)",
         "",
         "Each probe runs one console command as a user would, on scratch inputs under /tmp, and is",
-        "classified from its exit code, its output and the files around it (`bench/probe_runner.py`):",
+        "classified from its exit code, its output and the files around it (`tests/probes/probe_runner.py`):",
         "",
         "- **CLEAN**: non-zero exit with a message holding every expected fact (the key/field/file, what was",
         "  expected, what was found, the sample or episode where there is one), and nothing the user made",

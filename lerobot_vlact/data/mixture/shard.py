@@ -26,10 +26,10 @@ from datatrove.pipeline.base import PipelineStep
 from lerobot_vlact.embodiments import Embodiment
 
 from .cleaning import GripperFit, clean_episode
-from .mixture_format import EMBODIMENT_COLUMN, WEIGHT_COLUMN
-from .mixture_frames import FrameError, copy_stream, image_frames, video_frames
-from .mixture_plan import read_plan
-from .mixture_sources import TargetStream, fetch_files, flat_column
+from .format import EMBODIMENT_COLUMN, WEIGHT_COLUMN
+from .frames import FrameError, copy_stream, image_frames, video_frames
+from .plan import read_plan
+from .sources import TargetStream, fetch_files, flat_column
 
 SHARD_REPORT = "vlact_shard.json"
 STAT_NAMES = ("min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99")
@@ -205,7 +205,7 @@ def _write_episode(plan: dict, source: _Source, dataset, episode: dict, folder: 
 
 def write_shard(folder: Path, rank: int) -> dict:
     """Write shard `rank` of the plan in `folder` (see the module); returns its report."""
-    from .mixture_encoder import ShardDataset
+    from .encoder import ShardDataset
 
     plan = read_plan(folder)
     shard = plan["shards"][rank]

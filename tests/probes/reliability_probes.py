@@ -2,12 +2,12 @@
 
 Every probe runs a command as a user would (`lerobot-train --policy.type=vlact`, `lerobot-eval`,
 `vlact-build-mixture`, `vlact-import-starvla`, `vlact-make-tiny-backbone`, `vlact-plot-actions`,
-`vlact-record-libero-demo`) on scratch inputs (bench/probe_fixtures.py) and is classified by
-bench/probe_runner.py from its exit code, its output and the state of the files around it. Each
+`vlact-record-libero-demo`) on scratch inputs (tests/probes/probe_fixtures.py) and is classified by
+tests/probes/probe_runner.py from its exit code, its output and the state of the files around it. Each
 probe names the facts a clean message must hold (the key/field/file, what was expected, what was
 found); they are facts of the input (its path, its bad value), not the code's wording.
 
-    .venv/bin/python bench/reliability_probes.py [--scratch DIR] [--only NAME ...] [--no-write]
+    .venv/bin/python tests/probes/reliability_probes.py [--scratch DIR] [--only NAME ...] [--no-write]
 
 About 15 minutes on 2 CPU cores (most of it Python start-up of ~60 commands).
 """
@@ -434,7 +434,7 @@ def main() -> None:
         outcomes.append(outcome)
         log(f"{outcome.verdict:7} {probe.name} (exit {outcome.rc}, {outcome.seconds:.0f} s) {outcome.why} | "
             f"{outcome.line[:200]}")
-    command = shlex.join([".venv/bin/python", "bench/reliability_probes.py", *sys.argv[1:]])
+    command = shlex.join([".venv/bin/python", "tests/probes/reliability_probes.py", *sys.argv[1:]])
     table = report(outcomes, command, time.time() - started)
     print(table)
     if args.details:

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .mixture_spec import SourceSpec
+from .spec import SourceSpec
 
 
 @dataclass(frozen=True)
