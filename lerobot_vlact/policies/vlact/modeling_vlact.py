@@ -36,6 +36,7 @@ from .backbone_files import save_backbone_files
 from .compile import compile_policy
 from .configuration_vlact import FLOW_HEADS, VLActConfig
 from .freezing import freeze_backbone
+from .held_out import HeldOutMetrics
 from .heads import HEAD_BUILDERS
 from .heads.checkpointing import enable_head_checkpointing
 from .hub_access import check_push_access
@@ -63,6 +64,8 @@ class VLActPolicy(PreTrainedPolicy):
             changes = report_inherited(config) + adopt_dataset(config, dataset_meta)
             log_changes(changes, config.pretrained_path or "scratch")
         self.layout = ActionLayout(config)
+        # LeRobot's `--eval_steps` on a held-out split: per-head metrics beside its eval_loss.
+        self.held_out = HeldOutMetrics(config, dataset_stats, self.layout) if self.starts_training_run else None
         self.backbone = QwenVLBackbone(config)
         self.frozen_modules = freeze_backbone(
             self.backbone.vlm, config.freeze_vision_encoder, config.freeze_llm_layers, config.freeze_embeddings
@@ -137,8 +140,11 @@ class VLActPolicy(PreTrainedPolicy):
         return groups + [{"params": heads, "lr": self.config.optimizer_lr}]
 
     def train(self, mode: bool = True) -> "VLActPolicy":
-        """Frozen modules stay in eval mode (no dropout) whatever LeRobot asks."""
+        """Frozen modules stay in eval mode (no dropout) whatever LeRobot asks. Back in training mode,
+        the held-out metrics of the evaluation that just ended are logged (see `held_out`)."""
         super().train(mode)
+        if mode and self.held_out is not None:
+            self.held_out.log_and_reset()
         for module in self.frozen_modules:
             module.eval()
         return self
@@ -197,6 +203,9 @@ class VLActPolicy(PreTrainedPolicy):
         z, z_mask = self._encode(batch)
         extras = self._extras(batch, targets.embodiment_id)
         per_head = {name: head.loss(z, z_mask, targets, extras) for name, head in self.heads.items()}
+        if not self.training and self.held_out is not None:
+            chunks = {name: head.sample(z, z_mask, extras).float() for name, head in self.heads.items()}
+            self.held_out.add(batch, targets, per_head, chunks, batch.get(RAW_STATE_KEY))
         per_sample = sum(self.config.head_weight(name) * loss for name, loss in per_head.items())
         weighted = per_sample * targets.weight
         logged = {f"loss_{name}": (loss * targets.weight).mean() for name, loss in per_head.items()}
