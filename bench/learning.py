@@ -1,0 +1,137 @@
+"""Does the recipe learn? VLAct and LeRobot's ACT on the same expert demonstrations, side by side.
+
+One run: record N expert episodes in the simulator (LIBERO's scripted pick-and-place or ALOHA's
+scripted bimanual expert), train VLAct (the tiny random Qwen3-VL from `vlact-make-tiny-backbone`,
+the README's fine-tuning flags) and ACT (from scratch: no pretrained ResNet offline) with the same
+steps, batch, chunk and held-out split through stock `lerobot-train`, evaluate every saved
+checkpoint with stock `lerobot-eval`, and measure both policies' held-out action error the same way
+(`bench/learning_metrics.py`). Writes results.json, results.md (success and held-out L1 against
+training steps, each policy's wall time) and learning.png under --workdir. Every command is printed
+before it runs.
+
+    .venv/bin/python bench/learning.py --env libero --task 0 --episodes 20 --steps 3000 --eval-every 1000
+    .venv/bin/python bench/learning.py --env aloha --task transfer_cube --episodes 20 --steps 3000
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from learning_metrics import held_out_l1
+from learning_report import write_report
+
+BIN = Path(sys.executable).parent
+ENVIRONMENTS = {  # what the recorder writes and what lerobot-eval must be given to feed the same back
+    "libero": dict(cameras=["observation.images.image", "observation.images.image2"]),
+    "aloha": dict(cameras=["observation.images.top"]),
+}
+ALOHA_TASKS = {"transfer_cube": "AlohaTransferCube-v0", "insertion": "AlohaInsertion-v0"}
+
+
+def run(command: list[str], log: Path) -> float:
+    """Run a stock command as a user would, its output to `log`; seconds taken (a failure stops the bench)."""
+    print("$ " + shlex.join(command), flush=True)
+    started = time.time()
+    with log.open("w") as sink:
+        code = subprocess.run(command, stdout=sink, stderr=subprocess.STDOUT).returncode
+    if code:
+        raise SystemExit(f"exit {code}: {shlex.join(command)}; see {log}")
+    return time.time() - started
+
+
+def record(args, data: Path, logs: Path) -> None:
+    if args.env == "libero":
+        command = [str(BIN / "vlact-record-libero-demo"), str(data), "--suite", args.suite, "--task-ids",
+                   str(args.task), "--episodes", str(args.episodes), "--height", str(args.size), "--width",
+                   str(args.size), "--max-steps", str(args.max_steps)]
+    else:
+        command = [str(BIN / "vlact-record-aloha-demo"), str(data), "--task", args.task, "--episodes",
+                   str(args.episodes)]
+    run(command, logs / "record.log")
+
+
+def train_flags(args, data: Path, out: Path) -> list[str]:
+    """What both policies share: the data, its held-out split, the loop."""
+    return [f"--dataset.repo_id=local/{data.name}", f"--dataset.root={data}", f"--dataset.eval_split={args.eval_split}",
+            f"--eval_steps={args.eval_every}", f"--output_dir={out}", f"--steps={args.steps}",
+            f"--batch_size={args.batch}", f"--save_freq={args.eval_every}", "--num_workers=1", "--log_freq=50",
+            "--wandb.enable=false", "--policy.push_to_hub=false", "--policy.device=cpu",
+            f"--policy.chunk_size={args.chunk}", f"--policy.n_action_steps={args.chunk}"]
+
+
+def policy_flags(args, backbone: Path) -> dict[str, list[str]]:
+    return {
+        "vlact": ["--policy.type=vlact", f"--policy.vlm_name_or_path={backbone}", "--policy.heads=[oft]",
+                  "--policy.dtype=float32", f"--policy.image_size=[{args.policy_size},{args.policy_size}]",
+                  "--policy.oft_hidden_dim=128", "--policy.optimizer_lr=1e-3", "--policy.optimizer_lr_backbone=1e-4",
+                  "--policy.scheduler_warmup_steps=50", f"--policy.scheduler_decay_steps={args.steps}"],
+        "act": ["--policy.type=act", "--policy.pretrained_backbone_weights=null"],
+    }
+
+
+def eval_flags(args) -> list[str]:
+    if args.env == "libero":
+        env = ["--env.type=libero", f"--env.task={args.suite}", f"--env.task_ids=[{args.task}]",
+               f"--env.observation_height={args.size}", f"--env.observation_width={args.size}",
+               f"--env.episode_length={args.max_steps}"]
+    else:
+        env = ["--env.type=aloha", f"--env.task={ALOHA_TASKS[args.task]}"]
+    return [*env, f"--eval.n_episodes={args.eval_episodes}", "--eval.batch_size=1", "--policy.device=cpu"]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env", choices=sorted(ENVIRONMENTS), default="libero")
+    parser.add_argument("--suite", default="libero_object", help="LIBERO suite")
+    parser.add_argument("--task", default="0", help="LIBERO task id, or an ALOHA task: transfer_cube | insertion")
+    parser.add_argument("--episodes", type=int, default=20, help="expert demonstrations")
+    parser.add_argument("--steps", type=int, default=3000)
+    parser.add_argument("--eval-every", type=int, default=1000, help="checkpoint, held-out and simulator eval period")
+    parser.add_argument("--eval-episodes", type=int, default=20)
+    parser.add_argument("--eval-split", type=float, default=0.1, help="share of the episodes held out")
+    parser.add_argument("--batch", type=int, default=8)
+    parser.add_argument("--chunk", type=int, default=10)
+    parser.add_argument("--size", type=int, default=128, help="camera size recorded and simulated (LIBERO)")
+    parser.add_argument("--policy-size", type=int, default=128, help="VLAct's --policy.image_size")
+    parser.add_argument("--max-steps", type=int, default=280, help="LIBERO episode length")
+    parser.add_argument("--policies", nargs="+", default=["vlact", "act"], choices=["vlact", "act"])
+    parser.add_argument("--workdir", type=Path, required=True, help="a new folder for data, runs and results")
+    args = parser.parse_args()
+    if args.env == "aloha" and args.task not in ALOHA_TASKS:
+        parser.error(f"--task: expected one of {sorted(ALOHA_TASKS)} for --env aloha, found {args.task!r}")
+    if args.workdir.exists():
+        parser.error(f"--workdir: expected a new folder, found {args.workdir} (results are never overwritten)")
+    logs = args.workdir / "logs"
+    logs.mkdir(parents=True)
+    data, backbone = args.workdir / f"{args.env}_demo", args.workdir / "tiny_backbone"
+    record(args, data, logs)
+    run([str(BIN / "vlact-make-tiny-backbone"), str(backbone)], logs / "backbone.log")
+    results = {"args": {k: str(v) for k, v in vars(args).items()}, "policies": {}}
+    for name in args.policies:
+        out = args.workdir / name
+        seconds = run([str(BIN / "lerobot-train"), *policy_flags(args, backbone)[name], *train_flags(args, data, out)],
+                      logs / f"train_{name}.log")
+        points = []
+        for checkpoint in sorted((out / "checkpoints").glob("[0-9]*")):
+            model = checkpoint / "pretrained_model"
+            run([str(BIN / "lerobot-eval"), f"--policy.path={model}", *eval_flags(args),
+                 f"--output_dir={checkpoint / 'eval'}"], logs / f"eval_{name}_{checkpoint.name}.log")
+            overall = json.loads((checkpoint / "eval" / "eval_info.json").read_text())["overall"]
+            points.append({"step": int(checkpoint.name), "success": overall["pc_success"],
+                           "held_out_l1": held_out_l1(model, data, args.eval_split), "checkpoint": str(model)})
+            print(f"{name} step {points[-1]['step']}: success {points[-1]['success']}%, "
+                  f"held-out L1 {points[-1]['held_out_l1']:.4f}", flush=True)
+        results["policies"][name] = {"train_seconds": seconds, "points": points}
+    (args.workdir / "results.json").write_text(json.dumps(results, indent=1))
+    write_report(results, args.workdir)
+    print((args.workdir / "results.md").read_text())
+
+
+if __name__ == "__main__":
+    main()
