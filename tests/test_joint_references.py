@@ -19,7 +19,7 @@ from factories import BIN, TINY_HEAD_FLAGS, make_config, run
 from lerobot.configs.types import FeatureType, PolicyFeature
 
 from lerobot_vlact import VLActConfig, VLActPolicy, make_vlact_pre_post_processors
-from lerobot_vlact.embodiments import Embodiment
+from lerobot_vlact.embodiments import Embodiment, LayoutTransform
 from lerobot_vlact.policies.vlact.action_layout import ActionLayout
 from lerobot_vlact.policies.vlact.training_start import adopt_dataset
 from lerobot_vlact.processors.raw_state import RAW_STATE_KEY
@@ -40,21 +40,24 @@ def arm_file(folder: Path) -> Path:
     return path
 
 
+ARM_TRANSFORM = LayoutTransform(ARM, dtype=torch.float64)
+
+
 def layout_of(native: list[float]) -> torch.Tensor:
-    return ARM.to_layout(torch.tensor([native], dtype=torch.float64))
+    return ARM_TRANSFORM.to_layout(torch.tensor([native], dtype=torch.float64))
 
 
-def test_embodiment_from_layout_returns_the_equivalent_nearest_the_reference():
+def test_layout_transform_returns_the_equivalent_nearest_the_reference():
     layout = layout_of(NATIVE)
     torch.testing.assert_close(layout[0, 2], torch.tensor(math.radians(-179), dtype=torch.float64))  # on the circle
-    near = ARM.from_layout(layout, reference=torch.full((6,), 185.0, dtype=torch.float64))
+    near = ARM_TRANSFORM.to_native(layout, reference=torch.full((6,), 185.0, dtype=torch.float64))
     torch.testing.assert_close(near, torch.tensor([NEAR_185], dtype=torch.float64))
-    far = ARM.from_layout(layout, reference=torch.full((1, 6), -175.0, dtype=torch.float64))
+    far = ARM_TRANSFORM.to_native(layout, reference=torch.full((1, 6), -175.0, dtype=torch.float64))
     torch.testing.assert_close(far, torch.tensor([NEAR_MINUS_175], dtype=torch.float64))
-    torch.testing.assert_close(ARM.from_layout(layout), torch.tensor([ON_THE_CIRCLE], dtype=torch.float64))
+    torch.testing.assert_close(ARM_TRANSFORM.to_native(layout), torch.tensor([ON_THE_CIRCLE], dtype=torch.float64))
     with pytest.raises(ValueError, match=r"embodiment 'degree_arm': reference: expected 6 native values per sample, "
                                          r"found shape \(5,\)"):
-        ARM.from_layout(layout, reference=torch.zeros(5))
+        ARM_TRANSFORM.to_native(layout, reference=torch.zeros(5))
 
 
 def arm_config(tmp_path, **fields) -> VLActConfig:

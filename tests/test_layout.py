@@ -10,44 +10,83 @@ import torch
 from factories import TINY_HEADS, make_batch, make_config, make_stats
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
-from lerobot_vlact.embodiments import Embodiment, get_embodiment
+from lerobot_vlact.embodiments import Embodiment, LayoutTransform, get_embodiment, list_embodiments
 
 REPO = Path(__file__).resolve().parents[1]
 SO100 = str(REPO / "configs/embodiments/so100_joints.yaml")
 
 
-def native_sample(embodiment: Embodiment, n: int = 6) -> torch.Tensor:
-    """Values in each dim's native convention: joints near +-pi (in the file's units), grippers
-    inside (open, closed), deltas in [-1, 1]."""
-    g = torch.Generator().manual_seed(0)
-    units = embodiment.units or (1.0,) * embodiment.action_dim
-    columns = []
-    for kind, unit in zip(embodiment.kinds, units):
-        if kind == "joint":
-            columns.append(((torch.rand(n, generator=g) * 2 - 1) * 0.2 + math.pi * 0.99) * torch.sign(torch.randn(n, generator=g)) / unit)
-        elif kind == "gripper":
-            low, high = sorted(embodiment.gripper_range)
-            columns.append(low + torch.rand(n, generator=g) * (high - low))
-        else:
-            columns.append(torch.rand(n, generator=g) * 2 - 1)
-    return torch.stack(columns, dim=-1).double()
+def transform(name, fps=None):
+    return LayoutTransform(get_embodiment(name), fps, torch.float64)
 
 
-@pytest.mark.parametrize("name", ["franka", "franka_libero", "agilex", SO100])
-def test_layout_round_trip(name):
-    embodiment = get_embodiment(name)
-    native = native_sample(embodiment)
-    layout = embodiment.to_layout(native, fps=20.0)
-    assert layout.shape == (6, 20)
-    assert torch.count_nonzero(layout[:, ~embodiment.dim_mask]) == 0
-    back = embodiment.from_layout(layout, fps=20.0)
-    joints = torch.tensor([k == "joint" for k in embodiment.kinds])
-    torch.testing.assert_close(back[:, ~joints], native[:, ~joints], atol=1e-9, rtol=0)
-    units = torch.tensor(embodiment.units or (1.0,) * embodiment.action_dim, dtype=torch.float64)
-    # joints come back wrapped: equal as angles
-    difference = (back[:, joints] - native[:, joints]) * units[joints]
-    torch.testing.assert_close(torch.remainder(difference + math.pi, 2 * math.pi) - math.pi,
-                               torch.zeros_like(difference), atol=1e-9, rtol=0)
+def layout_of(values: dict[int, float]) -> torch.Tensor:
+    """A (1, 20) layout vector from {slot: value}; every other slot 0."""
+    row = torch.zeros(1, 20, dtype=torch.float64)
+    for slot, value in values.items():
+        row[0, slot] = value
+    return row
+
+
+TWO_PI = 2 * math.pi
+DEGREE = math.pi / 180
+# Each built-in embodiment (and the shipped file): a native action, its layout written out by hand
+# (which slots, which scale and offset), the way back without a reference (joints on [-pi, pi)) and
+# with one (each joint the equivalent nearest it).
+ROUND_TRIPS = {
+    # DROID deltas in metres / radians per step at 15 Hz: x 15 / 0.5 (translation), x 15 / 1.0
+    # (rotation); gripper 0 open .. 1 closed stays as it is.
+    "franka": dict(
+        fps=15.0,
+        native=[0.01, -0.02, 0.005, 0.05, -0.1, 0.02, 0.25],
+        layout={12: 0.3, 13: -0.6, 14: 0.15, 15: 0.75, 16: -1.5, 17: 0.3, 18: 0.25},
+    ),
+    # LIBERO's OSC command at 20 Hz: a unit moves 0.0125 m (x 20 / 0.5 = 0.5) or 0.12 rad (x 20 = 2.4)
+    # per step; gripper -1 open .. +1 closed -> (g + 1) / 2.
+    "franka_libero": dict(
+        fps=20.0,
+        native=[0.4, -0.8, 1.0, 0.5, -0.25, 1.0, 0.5],
+        layout={12: 0.2, 13: -0.4, 14: 0.5, 15: 1.2, 16: -0.6, 17: 2.4, 18: 0.75},
+    ),
+    # AgileX: left joints 0-5, left gripper 18, right joints 6-11, right gripper 19; radians wrapped;
+    # grippers 1 open .. 0 closed -> 1 - g.
+    "agilex": dict(
+        fps=None,
+        native=[0.5, -1.0, 3.5, -3.5, 0.0, 1.25, 0.2, -0.5, 2.0, 3.0, -2.0, 0.1, 0.0, 0.9],
+        layout={0: 0.5, 1: -1.0, 2: 3.5 - TWO_PI, 3: TWO_PI - 3.5, 4: 0.0, 5: 1.25, 18: 0.8,
+                6: -0.5, 7: 2.0, 8: 3.0, 9: -2.0, 10: 0.1, 11: 0.0, 19: 0.1},
+        on_the_circle=[0.5, -1.0, 3.5 - TWO_PI, TWO_PI - 3.5, 0.0, 1.25, 0.2, -0.5, 2.0, 3.0, -2.0, 0.1, 0.0, 0.9],
+        reference=[0.0, 0.0, 3.0, -3.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5],
+    ),
+    # SO-100 (configs/embodiments/so100_joints.yaml): degrees x pi / 180 into slots 0-4, wrapped;
+    # gripper 100 open .. 0 closed -> 1 - g / 100.
+    SO100: dict(
+        fps=None,
+        native=[90.0, -45.0, 190.0, -200.0, 0.0, 25.0],
+        layout={0: 90 * DEGREE, 1: -45 * DEGREE, 2: -170 * DEGREE, 3: 160 * DEGREE, 4: 0.0, 18: 0.75},
+        on_the_circle=[90.0, -45.0, -170.0, 160.0, 0.0, 25.0],
+        reference=[0.0, 0.0, 180.0, -180.0, 0.0, 50.0],
+    ),
+}
+
+
+@pytest.mark.parametrize("name", list(ROUND_TRIPS), ids=["franka", "franka_libero", "agilex", "so100_joints"])
+def test_layout_round_trip_matches_hand_written_values(name):
+    case = ROUND_TRIPS[name]
+    native = torch.tensor([case["native"]], dtype=torch.float64)
+    layout = transform(name, case["fps"]).to_layout(native)
+    torch.testing.assert_close(layout, layout_of(case["layout"]), atol=1e-12, rtol=0)
+    back = transform(name, case["fps"]).to_native(layout)
+    torch.testing.assert_close(back, torch.tensor([case.get("on_the_circle", case["native"])], dtype=torch.float64),
+                               atol=1e-9, rtol=0)
+    if "reference" in case:  # joints: the turn comes back from the reference
+        reference = torch.tensor(case["reference"], dtype=torch.float64)
+        torch.testing.assert_close(transform(name, case["fps"]).to_native(layout, reference), native, atol=1e-9, rtol=0)
+
+
+def test_builtin_embodiments_and_files_all_have_a_hand_written_round_trip():
+    assert sorted(list_embodiments()) == sorted(n for n in ROUND_TRIPS if n != SO100)
+    assert sorted(p.name for p in (REPO / "configs/embodiments").iterdir()) == ["so100_joints.yaml"]
 
 
 def test_transforms_follow_the_paper():
@@ -56,22 +95,20 @@ def test_transforms_follow_the_paper():
     libero = get_embodiment("panda")  # LIBERO datasets' robot_type
     assert libero.name == "franka_libero"
     command = torch.tensor([[0.2, -0.4, 0.0, 0.02, 0.0, -0.05, -1.0], [0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 1.0]])
-    layout = libero.to_layout(command, fps=20.0)
+    layout = LayoutTransform(libero, fps=20.0).to_layout(command)
     # a command of 0.2 moves 0.2 x 0.0125 m per step (measured), at 20 Hz 0.05 m/s -> / 0.5
-    torch.testing.assert_close(layout[0, 12:15], torch.tensor([0.2 * 0.0125 * 20 / 0.5, -0.4 * 0.0125 * 20 / 0.5, 0.0]))
-    torch.testing.assert_close(layout[0, 15:18], torch.tensor([0.02 * 0.12 * 20, 0.0, -0.05 * 0.12 * 20]))
+    torch.testing.assert_close(layout[0, 12:15], torch.tensor([0.1, -0.2, 0.0]))
+    torch.testing.assert_close(layout[0, 15:18], torch.tensor([0.048, 0.0, -0.12]))
     assert layout[:, 18].tolist() == [0.0, 1.0]  # -1 open -> 0, +1 closed -> 1
-    droid = get_embodiment("franka")  # metres and radians per step already
-    torch.testing.assert_close(droid.to_layout(torch.tensor([[0.01, 0, 0, 0.05, 0, 0, 1.0]]), fps=15.0)[0, [12, 15, 18]],
-                               torch.tensor([0.01 * 15 / 0.5, 0.05 * 15 / 1.0, 1.0]))
-    agilex = get_embodiment("agilex")
+    droid = LayoutTransform(get_embodiment("franka"), fps=15.0)  # metres and radians per step already
+    torch.testing.assert_close(droid.to_layout(torch.tensor([[0.01, 0, 0, 0.05, 0, 0, 1.0]]))[0, [12, 15, 18]],
+                               torch.tensor([0.3, 0.75, 1.0]))
     native = torch.zeros(1, 14)
     native[0, 0], native[0, 6], native[0, 13] = 3.5, 1.0, 0.0  # joint past pi; left open, right closed
-    layout = agilex.to_layout(native)
+    layout = LayoutTransform(get_embodiment("agilex")).to_layout(native)
     assert layout[0, 0].item() == pytest.approx(3.5 - 2 * math.pi)
     assert layout[0, 18].item() == 0.0 and layout[0, 19].item() == 1.0
-    so100 = get_embodiment(SO100)
-    layout = so100.to_layout(torch.tensor([[90.0, 0, 0, 0, 190.0, 100.0]]))
+    layout = LayoutTransform(get_embodiment(SO100)).to_layout(torch.tensor([[90.0, 0, 0, 0, 190.0, 100.0]]))
     assert layout[0, 0].item() == pytest.approx(math.pi / 2) and layout[0, 4].item() == pytest.approx(math.radians(-170))
     assert layout[0, 18].item() == 0.0  # 100 = open
 
@@ -95,8 +132,10 @@ def test_embodiment_errors(tmp_path):
         Embodiment("x", slots=(3,), kinds=("eef",))
     with pytest.raises(ValueError, match=r"gripper_range: expected \(open, closed\), found \[1.0\]"):
         Embodiment("x", slots=(18,), kinds=("gripper",), gripper_range=(1.0,))
-    with pytest.raises(ValueError, match=r"expected 7-dim actions, found 6"):
-        get_embodiment("franka").to_layout(torch.zeros(2, 6), fps=10)
+    with pytest.raises(ValueError, match=r"embodiment 'franka': expected 7-dim actions, found 6"):
+        LayoutTransform(get_embodiment("franka"), fps=10).to_layout(torch.zeros(2, 6))
+    with pytest.raises(ValueError, match=r"delta end-effector slot 12: the dataset's fps is needed .* found None"):
+        LayoutTransform(get_embodiment("franka"))
     with pytest.raises(FileNotFoundError, match=r"--policy.embodiment: embodiment file .*nope.yaml does not exist"):
         get_embodiment(str(tmp_path / "nope.yaml"))
     broken = tmp_path / "broken.yaml"
@@ -119,20 +158,26 @@ def layout_policy(tiny_vlm, heads=("oft",), **overrides):
 
 
 def test_policy_maps_native_actions_into_the_layout_and_back(tiny_vlm):
+    """LIBERO at 20 Hz, by hand: translation x 0.0125 x 20 / 0.5 = x 0.5, rotation x 0.12 x 20 = x 2.4,
+    gripper (g + 1) / 2; the way back divides by the same numbers."""
     policy, pre, post = layout_policy(tiny_vlm)
     raw = make_batch()
+    raw["action"] = torch.tensor([0.4, -0.8, 1.0, 0.5, -0.25, 1.0, 0.5]).expand(2, 4, 7).clone()
     targets = policy.layout.targets(pre(raw), 4)
-    libero = get_embodiment("franka_libero")
     assert targets.actions.shape == (2, 4, 20)
-    torch.testing.assert_close(targets.actions, libero.to_layout(raw["action"], fps=20.0))
-    assert torch.equal(targets.valid[0, 0].bool(), libero.dim_mask)
+    expected = torch.zeros(20)
+    expected[12:19] = torch.tensor([0.2, -0.4, 0.5, 1.2, -0.6, 2.4, 0.75])
+    torch.testing.assert_close(targets.actions, expected.expand(2, 4, 20))
+    assert targets.valid[0, 0].nonzero().flatten().tolist() == [12, 13, 14, 15, 16, 17, 18]
     assert policy.heads["oft"].mlp[-1].out_features == 20
     policy.eval()
     obs = pre(make_batch(with_action=False))
     chunk = policy.predict_action_chunk(obs)
     assert chunk.shape == (2, 4, 7)
     layout_chunk = policy.heads["oft"].sample(*policy._encode(obs), {})
-    torch.testing.assert_close(chunk, libero.from_layout(layout_chunk, fps=20.0))
+    by_hand = torch.cat([layout_chunk[..., 12:15] / 0.5, layout_chunk[..., 15:18] / 2.4,
+                         layout_chunk[..., 18:19] * 2 - 1], dim=-1)
+    torch.testing.assert_close(chunk, by_hand)
     native = post(policy.select_action(obs))
     assert native.shape == (2, 7) and torch.equal(native, post(chunk[:, 0]))
 

@@ -3,9 +3,8 @@
 `slots[i]` is the layout slot of native dim i and `kinds[i]` its kind, which must be the slot's
 kind (see `layout`). `units[i]` converts native dim i to physical units: radians for joints,
 metres or radians per step for delta end-effector dims (default 1: already physical). Grippers
-map `gripper_range = (open, closed)` native values to 0 and 1. `from_layout` inverts `to_layout`
-exactly on eef and gripper dims; a joint comes back as the equivalent angle nearest a reference
-(see `layout.layout_to_native` and docs/layout.md). A new robot is a YAML/JSON file with these
+map `gripper_range = (open, closed)` native values to 0 and 1. The arithmetic between native
+actions and the layout is `transform.LayoutTransform`'s. A new robot is a YAML/JSON file with these
 fields (see configs/embodiments/ and docs/layout.md).
 """
 
@@ -17,7 +16,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from .layout import KINDS, LAYOUT_DIM, SLOT_KIND, affine_coefficients, layout_to_native, wrap_angle
+from .layout import KINDS, LAYOUT_DIM, SLOT_KIND
 
 FIELDS = ("name", "slots", "kinds", "gripper_range", "units", "aliases")
 
@@ -87,38 +86,6 @@ class Embodiment:
     def periodic_mask(self) -> torch.Tensor:
         """(20,) True on its absolute-joint (periodic) slots."""
         return self._mask("joint")
-
-    # ---- native <-> layout -------------------------------------------------------------------
-    def coefficients(self, fps: float | None) -> tuple[torch.Tensor, torch.Tensor]:
-        """(scale, offset) per native dim, float64: layout = native * scale + offset."""
-        units = self.units or (1.0,) * self.action_dim
-        return affine_coefficients(self.slots, self.kinds, units, self.gripper_range, fps)
-
-    def to_layout(self, native: torch.Tensor, fps: float | None = None) -> torch.Tensor:
-        """(..., action_dim) native -> (..., 20) layout; inactive slots are 0."""
-        if native.shape[-1] != self.action_dim:
-            raise ValueError(f"embodiment '{self.name}': expected {self.action_dim}-dim actions, found {native.shape[-1]}")
-        dtype = torch.promote_types(native.dtype, torch.float32)
-        scale, offset = (c.to(native.device, dtype) for c in self.coefficients(fps))
-        values = native.to(dtype) * scale + offset
-        joints = torch.tensor([k == "joint" for k in self.kinds], device=native.device)
-        values = torch.where(joints, wrap_angle(values), values)
-        layout = values.new_zeros(*values.shape[:-1], LAYOUT_DIM)
-        layout[..., list(self.slots)] = values
-        return layout
-
-    def from_layout(self, layout: torch.Tensor, fps: float | None = None,
-                    reference: torch.Tensor | None = None) -> torch.Tensor:
-        """(..., 20) layout -> (..., action_dim) native. Each joint is the equivalent angle nearest
-        `reference` ((..., action_dim) or (action_dim,) native values; None: 0, so [-pi, pi) radians)."""
-        scale, offset = (c.to(layout.device, layout.dtype) for c in self.coefficients(fps))
-        joints = torch.tensor([k == "joint" for k in self.kinds], device=layout.device)
-        if reference is not None:
-            reference = torch.as_tensor(reference, dtype=layout.dtype, device=layout.device)
-            if reference.shape[-1:] != (self.action_dim,):
-                raise ValueError(f"embodiment '{self.name}': reference: expected {self.action_dim} native values per "
-                                 f"sample, found shape {tuple(reference.shape)}")
-        return layout_to_native(layout[..., list(self.slots)], scale, offset, joints, reference)
 
     # ---- (de)serialisation -------------------------------------------------------------------
     def spec(self) -> dict:

@@ -1,7 +1,8 @@
 """The paper's data-cleaning rules (appendix "Details of Data Cleaning"): which steps and samples to drop.
 
-The transforms into the layout (fps rescale, / 0.5 and / 1.0, wrapping, gripper min-max) belong to
-the embodiment (`lerobot_vlact.embodiments`); this module only decides validity and counts it:
+The transforms into the layout (fps rescale, / 0.5 and / 1.0, wrapping, gripper min-max) are the
+embodiment's `LayoutTransform` (`lerobot_vlact.embodiments`), the one the policy uses; this module
+only decides validity and counts it:
 - a trajectory whose task name is invalid (`unknown_task`, `n/a`, `none`, `no action`, empty or
   whitespace) is dropped;
 - a step whose delta end-effector velocity exceeds 0.5 m/s (translation) or 1.0 rad/s (rotation)
@@ -25,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from lerobot_vlact.embodiments import SLOT_KIND, Embodiment
+from lerobot_vlact.embodiments import SLOT_KIND, Embodiment, LayoutTransform
 
 INVALID_TASKS = {"unknown_task", "n/a", "none", "no action", ""}
 JOINT_LIMIT = 2 * math.pi
@@ -83,7 +84,7 @@ def clean_episode(native: np.ndarray, embodiment: Embodiment, fps: float, chunk_
     native = np.asarray(native, dtype=np.float64)
     kinds = np.array(embodiment.kinds)
     slots = np.array(embodiment.slots)
-    layout = embodiment.to_layout(torch.from_numpy(np.nan_to_num(native)), fps).numpy()
+    layout = LayoutTransform(embodiment, fps, torch.float64).to_layout(torch.from_numpy(np.nan_to_num(native))).numpy()
     units = np.array(embodiment.units or (1.0,) * embodiment.action_dim)
     joint_radians = np.abs(native[:, kinds == "joint"] * units[kinds == "joint"])  # NaN compares False
     masks = {

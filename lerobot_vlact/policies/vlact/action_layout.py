@@ -8,7 +8,7 @@ embodiment, the per-embodiment masks and loss weights as device buffers, and tur
   angle nearest its reference: the current raw joint state where the state holds that joint,
   else the centre of the training data's action range (see `joint_references`, docs/layout.md).
 
-Three modes:
+Three modes (`VLActConfig.action_mode` decides which; this class reads it):
 - native: the heads predict the dataset's own action dims (no layout);
 - robot: `action_layout` on a native dataset: its embodiment maps actions into the 20 slots;
 - mixture: a `vlact-build-mixture` dataset: actions are already 20-dim, NaN where unsupervised,
@@ -24,8 +24,7 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor, nn
 
 from lerobot_vlact.data.mixture.format import EMBODIMENT_COLUMN, WEIGHT_COLUMN
-from lerobot_vlact.embodiments import LAYOUT_DIM, Embodiment, find_embodiment, wrap_angle
-from lerobot_vlact.embodiments.layout import layout_to_native
+from lerobot_vlact.embodiments import LAYOUT_DIM, Embodiment, LayoutTransform, find_embodiment
 from lerobot_vlact.processors.prompt import EMBODIMENT_INDEX_KEY
 
 from .embodiment_choice import settle_embodiment
@@ -47,14 +46,12 @@ class ActionLayout(nn.Module):
         super().__init__()
         native_dim = config.output_features[ACTION].shape[0]
         self.fps = config.dataset_fps
-        if config.mixture_embodiments:
-            self.mode = "mixture"
+        self.mode = config.action_mode
+        if self.mode == "mixture":
             self.table = [Embodiment.from_spec(s, "mixture_embodiments") for s in config.mixture_embodiments]
-        elif config.action_layout:
-            self.mode = "robot"
+        elif self.mode == "robot":
             self.table = [settle_embodiment(config)]  # the checkpoint's own spec, a built-in or a file
         else:
-            self.mode = "native"
             self.table = []
         self.names = [e.name for e in self.table] or [str(config.embodiment)]
         acting = find_embodiment(self.table, config.embodiment) if self.mode == "mixture" else 0
@@ -67,7 +64,7 @@ class ActionLayout(nn.Module):
             if self.acting is None and native_dim != LAYOUT_DIM:
                 raise ValueError(f"--policy.embodiment: expected one of the checkpoint's embodiments {self.names} "
                                  f"to map {native_dim}-dim native actions, found {config.embodiment!r}")
-        self.dim = LAYOUT_DIM if self.mode != "native" else native_dim
+        self.dim = config.action_dim
         self.input_dim = self.acting.action_dim if self.mode == "robot" else self.dim  # of a batch's actions
         masks = [e.dim_mask for e in self.table] or [torch.ones(native_dim, dtype=torch.bool)]
         periodic = [e.periodic_mask for e in self.table] or [torch.zeros(native_dim, dtype=torch.bool)]
@@ -79,11 +76,7 @@ class ActionLayout(nn.Module):
             if self.fps is None and "eef" in self.acting.kinds:
                 raise ValueError(f"--policy.dataset_fps: expected the control rate of the training data for "
                                  f"'{self.acting.name}''s delta end-effector dims (per-second velocities), found None")
-            scale, offset = self.acting.coefficients(self.fps)
-            self.register_buffer("acting_slots", torch.tensor(self.acting.slots), persistent=False)
-            self.register_buffer("acting_scale", scale.float(), persistent=False)
-            self.register_buffer("acting_offset", offset.float(), persistent=False)
-            self.register_buffer("acting_joints", torch.tensor([k == "joint" for k in self.acting.kinds]), persistent=False)
+            self.transform = LayoutTransform(self.acting, self.fps)  # its buffers follow the policy's device
             self.joint_references(config)
 
     def joint_references(self, config) -> None:
@@ -151,10 +144,7 @@ class ActionLayout(nn.Module):
         """(..., native dims) of the acting embodiment -> (..., 20) (native mode: as is)."""
         if self.mode == "native" or self.acting is None:
             return native
-        values = native * self.acting_scale + self.acting_offset
-        values = torch.where(self.acting_joints, wrap_angle(values), values)
-        layout = values.new_zeros(*values.shape[:-1], LAYOUT_DIM)
-        return layout.index_copy(-1, self.acting_slots, values)
+        return self.transform.to_layout(native)
 
     # ---- inference -----------------------------------------------------------------------------
     def inference_ids(self, batch_size: int, device) -> Tensor:
@@ -166,7 +156,6 @@ class ActionLayout(nn.Module):
         given, finite and mapped by `action_state_index`), else nearest `action_range_centre`."""
         if self.mode == "native" or self.acting is None:
             return chunk
-        picked = chunk.index_select(-1, self.acting_slots)
         reference = self.acting_centre
         if raw_state is not None and self.state_referenced:
             state = torch.as_tensor(raw_state, device=chunk.device, dtype=chunk.dtype)
@@ -175,7 +164,7 @@ class ActionLayout(nn.Module):
                                  f"policy's state width), found {tuple(state.shape)}")
             current = state.index_select(-1, self.acting_state_index)
             reference = torch.where(self.acting_from_state & torch.isfinite(current), current, reference)[:, None, :]
-        return layout_to_native(picked, self.acting_scale, self.acting_offset, self.acting_joints, reference)
+        return self.transform.to_native(chunk, reference)
 
     def prompt_names(self, batch: dict, batch_size: int) -> list[str]:
         """Each sample's embodiment name for its prompt (host values only: no device sync)."""

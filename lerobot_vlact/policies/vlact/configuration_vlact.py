@@ -349,8 +349,17 @@ class VLActConfig(PreTrainedConfig):
             self.normalization_mapping = {**self.normalization_mapping, "ACTION": NormalizationMode.IDENTITY}
 
     @property
+    def action_mode(self) -> str:
+        """The one decision between the action spaces (see `ActionLayout`): "mixture" (a mixture's
+        table, actions already 20-dim), "robot" (one robot's native actions mapped into the layout)
+        or "native" (the dataset's own action dims, no layout)."""
+        if self.mixture_embodiments:
+            return "mixture"
+        return "robot" if self.action_layout else "native"
+
+    @property
     def uses_layout(self) -> bool:
-        return self.action_layout or bool(self.mixture_embodiments)
+        return self.action_mode != "native"
 
     @property
     def camera_keys(self) -> list[str]:

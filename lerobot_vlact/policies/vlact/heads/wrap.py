@@ -9,10 +9,11 @@ its own supervised joint elements, added to its base loss (see docs/claims.md).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from torch import Tensor
+
+from lerobot_vlact.embodiments import wrap_angle
 
 from .base import per_sample_mean
 
@@ -24,12 +25,8 @@ class WrapLoss:
     min_t: float = 0.2  # flow heads: only where the one-step clean estimate is meaningful
 
 
-def wrapped_residual(prediction: Tensor, target: Tensor) -> Tensor:
-    return (prediction - target + math.pi) % (2 * math.pi) - math.pi
-
-
 def wrap_term(wrap: WrapLoss, prediction: Tensor, target: Tensor, on_joints: Tensor) -> Tensor:
     """(N,) weight * per-sample mean over `on_joints` (valid periodic elements) of the blended residual."""
     raw = (prediction - target).abs()
-    blended = wrap.blend * wrapped_residual(prediction, target).abs() + (1 - wrap.blend) * raw
+    blended = wrap.blend * wrap_angle(prediction - target).abs() + (1 - wrap.blend) * raw
     return wrap.weight * per_sample_mean(blended, on_joints)
