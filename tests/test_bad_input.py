@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import subprocess
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -10,6 +11,7 @@ from factories import BIN, ENV, make_batch, make_config, make_stats
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.policies.vlact.config_errors import VLActConfigError
+from lerobot_vlact.policies.vlact.training_start import adopt_dataset
 
 
 @pytest.fixture()
@@ -92,6 +94,16 @@ def test_missing_normalisation_stats(tiny_vlm):
     del stats["action"]["std"]
     with pytest.raises(ValueError, match=r"normalisation stats for 'action' \(MEAN_STD\): expected \['mean', 'std'\], found \['mean'\]"):
         make_vlact_pre_post_processors(make_config(tiny_vlm), stats)
+
+
+def test_the_prompt_name_is_the_robot_type_adopted_when_training_starts():
+    config = make_config("unused", embodiment=None)
+    with pytest.raises(ValueError, match=r"--policy.embodiment: expected a robot name for the prompt, found none "
+                                         r"\(the dataset has no robot_type either\)"):
+        make_vlact_pre_post_processors(config, make_stats())
+    adopt_dataset(config, SimpleNamespace(root=None, features={}, robot_type="so100_follower", fps=30))
+    assert config.embodiment == "so100_follower"
+    make_vlact_pre_post_processors(config, make_stats())  # the name is there now: no error
 
 
 def test_config_field_errors(tiny_vlm):

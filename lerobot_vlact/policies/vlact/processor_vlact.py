@@ -10,8 +10,6 @@ stats) reach them when a checkpoint is loaded.
 
 from __future__ import annotations
 
-from typing import Any
-
 import torch
 from lerobot.configs.types import NormalizationMode
 from lerobot.processor import make_default_policy_processor_steps, make_policy_processor_pipelines
@@ -30,11 +28,9 @@ REQUIRED_STATS = {
 }
 
 
-def resolve_embodiment(config: VLActConfig, dataset_meta: Any | None) -> str:
-    """The robot name for the prompt: the config's, else the dataset's `robot_type`."""
-    robot_type = getattr(dataset_meta, "robot_type", None)
-    if config.embodiment is None and robot_type:
-        config.embodiment = str(robot_type)
+def check_prompt_name(config: VLActConfig) -> str:
+    """The robot name the prompt holds: `--policy.embodiment`, or the dataset's `robot_type` that
+    the policy adopted when its training run started (`training_start.adopt_dataset`)."""
     if not config.embodiment:
         raise ValueError(
             "--policy.embodiment: expected a robot name for the prompt, found none "
@@ -67,10 +63,9 @@ def check_stats(config: VLActConfig, dataset_stats: dict | None) -> None:
 def make_vlact_pre_post_processors(
     config: VLActConfig,
     dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
-    dataset_meta: Any | None = None,
 ):
     check_stats(config, dataset_stats)
-    resolve_embodiment(config, dataset_meta)
+    check_prompt_name(config)
     steps = make_default_policy_processor_steps(config, dataset_stats)
     pre = [
         steps.rename_observations,
