@@ -109,8 +109,12 @@ def test_the_prompt_name_is_the_robot_type_adopted_when_training_starts():
 def test_config_field_errors(tiny_vlm):
     with pytest.raises(VLActConfigError, match=r"--policy.n_action_steps: expected between 1 and chunk_size=4, found 5"):
         make_config(tiny_vlm, n_action_steps=5)
-    with pytest.raises(VLActConfigError, match=r"--policy.image_size: expected .* multiple of 32 .* found \(100, 100\)"):
-        make_config(tiny_vlm, image_size=(100, 100))
+    with pytest.raises(VLActConfigError, match=r"--policy.image_size: expected \(height, width\), two positive whole "
+                                               r"numbers of pixels, found \(0, 64\)"):
+        make_config(tiny_vlm, image_size=(0, 64))
+    with pytest.raises(ValueError, match=r"--policy.image_size: expected \(height, width\), each a multiple of 32 "
+                                         r"\(the backbone's patch 16 x merge 2\), found \(100, 100\)"):
+        VLActPolicy(make_config(tiny_vlm, image_size=(100, 100)))  # the backbone's geometry, before its weights
     with pytest.raises(VLActConfigError, match=r"--policy.dtype: expected one of .* found 'fp8'"):
         make_config(tiny_vlm, dtype="fp8")
 
@@ -121,7 +125,7 @@ def test_config_field_errors(tiny_vlm):
     (["--policy.chunk_size=0"], "--policy.chunk_size: expected >= 1, found 0"),
     (["--policy.chunk_size=4", "--policy.n_action_steps=5"],
      "--policy.n_action_steps: expected between 1 and chunk_size=4, found 5"),
-    (["--policy.image_size=[0,0]"], "--policy.image_size: expected (height, width), each a multiple of 32 (patch 16 x merge 2), found (0, 0)"),
+    (["--policy.image_size=[0,0]"], "--policy.image_size: expected (height, width), two positive whole numbers of pixels, found (0, 0)"),
     (["--policy.heads=[oft]", "--policy.inference_head=pi"], "--policy.inference_head: expected one of ['oft'], found 'pi'"),
     (["--policy.dtype=fp8"], "--policy.dtype: expected one of ('float32', 'bfloat16', 'float16'), found 'fp8'"),
 ])

@@ -11,6 +11,7 @@ from factories import TINY_HEADS, make_batch, make_config, make_stats
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.embodiments import Embodiment, LayoutTransform, get_embodiment, list_embodiments
+from lerobot_vlact.policies.vlact.action_layout import ActionLayout
 
 REPO = Path(__file__).resolve().parents[1]
 SO100 = str(REPO / "configs/embodiments/so100_joints.yaml")
@@ -180,6 +181,16 @@ def test_policy_maps_native_actions_into_the_layout_and_back(tiny_vlm):
     torch.testing.assert_close(chunk, by_hand)
     native = post(policy.select_action(obs))
     assert native.shape == (2, 7) and torch.equal(native, post(chunk[:, 0]))
+
+
+def test_layout_or_native_is_decided_once_by_the_config():
+    native = make_config("unused")
+    robot = make_config("unused", action_layout=True, embodiment="franka_libero", dataset_fps=20.0)
+    assert (native.action_mode, native.uses_layout, native.action_dim) == ("native", False, 7)
+    assert (robot.action_mode, robot.uses_layout, robot.action_dim) == ("robot", True, 20)
+    for config in (native, robot):  # the policy's layout reads the decision, it does not make its own
+        layout = ActionLayout(config)
+        assert (layout.mode, layout.dim) == (config.action_mode, config.action_dim)
 
 
 def test_fine_tune_embodiment_must_match_the_dataset(tiny_vlm):

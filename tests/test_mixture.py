@@ -233,3 +233,25 @@ def test_a_mixture_without_its_metadata_is_refused_by_the_policy(mixture, tmp_pa
     output = result.stderr + result.stdout
     assert "has VLAct mixture columns" in output and "copy the original mixture's meta/vlact_mixture.json" in output
     assert not (tmp_path / "out" / "checkpoints").exists()
+
+
+def test_training_start_takes_the_table_and_keeps_the_per_frame_columns_out_of_the_inputs(mixture):
+    """LeRobot hands the mixture's embodiment id and sample weight over as input features; the run
+    reads them from the batch, so training start takes them out (they are never normalised)."""
+    from lerobot.configs.types import FeatureType
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+
+    from lerobot_vlact import VLActConfig
+    from lerobot_vlact.policies.vlact.training_start import adopt_dataset
+
+    root, _ = mixture
+    meta = LeRobotDatasetMetadata("local/mixture", root=root)
+    features = dataset_to_policy_features(meta.features)
+    config = VLActConfig(device="cpu", embodiment=None, output_features={"action": features["action"]},
+                         input_features={k: f for k, f in features.items() if f.type is not FeatureType.ACTION})
+    assert {"observation.vlact_embodiment", "observation.vlact_sample_weight"} <= set(config.input_features)
+    adopt_dataset(config, meta)
+    assert sorted(config.input_features) == ["observation.images.cam0", "observation.images.cam1", "observation.state"]
+    assert [e["name"] for e in config.mixture_embodiments] == ["franka_libero", "agilex"]
+    assert config.action_mode == "mixture" and config.action_dim == 20

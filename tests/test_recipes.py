@@ -151,7 +151,7 @@ def test_a_pretraining_setting_given_again_on_the_command_line_is_kept(pretraine
     """`--policy.path` with `--policy.freeze_llm_layers=0.5`: the run keeps it and says so."""
     from lerobot.configs.policies import PreTrainedConfig
 
-    from lerobot_vlact.policies.vlact.training_start import report_inherited
+    from lerobot_vlact.policies.vlact.stage_policy import report_inherited
 
     model = pretrained / "checkpoints" / "last" / "pretrained_model"
     config = PreTrainedConfig.from_pretrained(model, cli_overrides=["--freeze_llm_layers=0.5"])

@@ -5,7 +5,9 @@ Loading rules:
   records the Hugging Face config in `VLActConfig.vlm_config`;
 - a restored policy (`config.pretrained_path` set) builds the network from that stored config
   without initialising or downloading weights: the policy checkpoint carries them, and its
-  tokenizer and image processor (see `backbone_files`).
+  tokenizer and image processor (see `backbone_files`);
+- either way `--policy.image_size` is checked against the backbone's own patch geometry (patch x
+  spatial merge, from its vision config) before any weight is read.
 
 The forward never computes `lm_head` logits: it runs the inner `Qwen3VLModel` only.
 
@@ -33,7 +35,7 @@ from .backbone_files import backbone_source
 from .backbone_files import check_vlm_source as _check_vlm_source
 from .configuration_vlact import VLActConfig
 from .freezing import frozen_layer_count
-from .pixels import images_to_patches, tokens_per_image
+from .pixels import check_image_size, images_to_patches, tokens_per_image
 
 PROMPT_CACHE_SIZE = 1024
 QUERY_KWARG = "vlact_action_queries"
@@ -84,6 +86,7 @@ def _load_vlm(config: VLActConfig) -> Qwen3VLForConditionalGeneration:
         _stored_backbone_config(config)
     if config.pretrained_path is not None and config.vlm_config is not None:
         hf_config = Qwen3VLConfig(**config.vlm_config)
+        check_image_size(config.image_size, hf_config.vision_config)
         with no_init_weights():  # the policy checkpoint fills every weight
             model = Qwen3VLForConditionalGeneration._from_config(hf_config, dtype=torch.float32, **attn)
         model.tie_weights()  # skipped with the weight init; Qwen3-VL ties embeddings and lm_head
@@ -94,6 +97,8 @@ def _load_vlm(config: VLActConfig) -> Qwen3VLForConditionalGeneration:
             "it was not written by VLAct"
         )
     _check_vlm_source(config.vlm_name_or_path)
+    hf_config = Qwen3VLConfig.from_pretrained(config.vlm_name_or_path, revision=config.vlm_revision)
+    check_image_size(config.image_size, hf_config.vision_config)  # before the weights are read
     return Qwen3VLForConditionalGeneration.from_pretrained(
         config.vlm_name_or_path, revision=config.vlm_revision, dtype=torch.float32, **attn
     )

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -13,21 +12,16 @@ from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 from lerobot.policies.rtc.configuration_rtc import RTCConfig
 from lerobot.utils.constants import ACTION
 
-from lerobot_vlact.data.mixture.format import COLUMN_PREFIX
 from lerobot_vlact.embodiments import LAYOUT_DIM
 
 from .config_errors import cli_visible_errors
 from .embodiment_choice import file_turns_layout_on, settle_embodiment
 from .heads.registry import HEAD_CLASSES, HEAD_NAMES
+from .stage_policy import checkpoint_config
 
 DEFAULT_VLM = "Qwen/Qwen3-VL-4B-Instruct"
 DTYPES = ("float32", "bfloat16", "float16")
 NAN_ACTIONS = ("error", "mask")
-# Settings of the pre-training stage that a new run started from the checkpoint (`--policy.path`)
-# does not inherit: the paper's fine-tuning unfreezes everything and drops the caption stream.
-# The checkpoint's config.json holds them under `trained_with`, the fields hold these defaults.
-PRETRAINING_ONLY = {"freeze_vision_encoder": False, "freeze_llm_layers": 0.0, "caption_data": None,
-                    "caption_image_root": None, "embodiment_loss_weights": {}}
 ATTN_IMPLEMENTATIONS = (None, "eager", "sdpa", "flash_attention_2")
 FLOW_HEADS = tuple(name for name, head in HEAD_CLASSES.items() if head.is_flow)  # real-time chunking applies
 COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
@@ -60,7 +54,8 @@ class VLActConfig(PreTrainedConfig):
             lm_head in Qwen3-VL-2B/4B). False trains them, at the cost of keeping the frozen
             layers' activations for the backward pass into the embeddings.
         image_size: every camera image is resized to (height, width) before the backbone
-            (the paper: 224 x 224).
+            (the paper: 224 x 224); each a multiple of the backbone's patch x merge (Qwen3-VL:
+            16 x 2 = 32), checked against its config when the backbone is loaded.
         embodiment: robot name written into the prompt; None takes the dataset's `robot_type`.
             With `action_layout`, the embodiment whose native actions map into the 20-dim layout
             and back: a name or alias of the checkpoint's own table (`embodiment_spec`, or a
@@ -81,8 +76,9 @@ class VLActConfig(PreTrainedConfig):
             dual-arm 1); a sample's weight multiplies its mixture weight.
         nan_actions: a training dataset whose actions or state hold NaN/inf is refused before
             training ("error"), or its non-finite action steps get no loss ("mask").
-        trained_with: the pre-training-only settings of the run that wrote a checkpoint (see
-            PRETRAINING_ONLY); a run started from it with `--policy.path` logs what it changes.
+        trained_with: the pre-training settings of the run that wrote a checkpoint (the fields in
+            stage_policy.FINE_TUNING_DEFAULTS); a run started from it with `--policy.path` logs
+            what it changes.
         wrap_loss: wrap-aware loss on absolute-joint dims (false for the ablation).
         wrap_loss_weight, wrap_blend, wrap_min_t: weight of the term, blend * |wrapped| +
             (1 - blend) * |raw|, and the flow time from which flow heads get it (0.5, 0.5, 0.2).
@@ -269,10 +265,11 @@ class VLActConfig(PreTrainedConfig):
                 f"found {self.caption_loss_weight} / {self.caption_batch_size}"
             )
         self.image_size = tuple(self.image_size)
-        if len(self.image_size) != 2 or min(self.image_size) < 32 or any(s % 32 for s in self.image_size):
+        if len(self.image_size) != 2 or any(not isinstance(s, int) or s < 1 for s in self.image_size):
             raise ValueError(
-                "--policy.image_size: expected (height, width), each a multiple of 32 "
-                f"(patch 16 x merge 2), found {self.image_size}"
+                "--policy.image_size: expected (height, width), two positive whole numbers of pixels, "
+                f"found {self.image_size} (each must also be a multiple of the backbone's patch x merge, "
+                "checked when the backbone is loaded)"
             )
 
     def _check_heads(self) -> None:
@@ -319,22 +316,13 @@ class VLActConfig(PreTrainedConfig):
             )
         if ACTION not in self.output_features:
             raise ValueError(f"VLAct needs an output feature '{ACTION}', found {sorted(self.output_features)}")
-        for key in [k for k in self.input_features if k.startswith(COLUMN_PREFIX)]:
-            del self.input_features[key]  # per-frame mixture metadata, read by the policy, never normalised
         for key, feature in self.image_features.items():
             if len(feature.shape) != 3 or feature.shape[0] != 3:
                 raise ValueError(f"{key}: expected an RGB image feature of shape (3, H, W), found {feature.shape}")
 
     def _save_pretrained(self, save_directory: Path) -> None:
-        """config.json describes the checkpoint as a starting point: pre-training-only settings move
-        to `trained_with` and the fields get the fine-tuning defaults, so `--policy.path` starts
-        the paper's fine-tuning stage. `--resume` reads train_config.json, which keeps the run's
-        own settings."""
-        record = {key: getattr(self, key) for key in PRETRAINING_ONLY}
-        view = dataclasses.replace(self, **PRETRAINING_ONLY, trained_with=record)
-        if self.mixture_embodiments:  # a mixture's robot_type names no robot; the next dataset's will
-            view = dataclasses.replace(view, embodiment=None, action_layout=True, embodiment_spec=None)
-        super(VLActConfig, view)._save_pretrained(save_directory)
+        """config.json describes the checkpoint as a starting point for fine-tuning (see `stage_policy`)."""
+        super(VLActConfig, checkpoint_config(self))._save_pretrained(save_directory)
 
     def _resolve_embodiment(self) -> None:
         """A file turns the layout on; a single-robot layout run's embodiment is resolved now (its

@@ -42,7 +42,8 @@ from .hub_access import check_push_access
 from .model_card import vlact_model_card
 from .peft_targets import default_peft_targets
 from .rtc import prefix_guidance, rtc_processor_for
-from .training_start import adopt_dataset, log_changes, report_inherited
+from .stage_policy import report_inherited
+from .training_start import adopt_dataset, log_changes
 from .weights_loading import check_finite_weights, load_policy_weights
 
 logger = logging.getLogger(__name__)

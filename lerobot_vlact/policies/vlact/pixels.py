@@ -1,4 +1,4 @@
-"""Qwen3-VL's patch layout computed with torch ops on the images' device.
+"""Qwen3-VL's patch layout computed with torch ops on the images' device, and the image sizes it takes.
 
 Equivalent to the Qwen2-VL image processor's output for an image already at the target size
 (one frame repeated over the temporal patch), without its per-image CPU/numpy work.
@@ -8,6 +8,17 @@ from __future__ import annotations
 
 import torch
 from torch import Tensor
+
+
+def check_image_size(image_size: tuple[int, int], vision_config) -> None:
+    """Each side of `--policy.image_size` must be a whole number of the backbone's merge windows:
+    patch x spatial merge pixels, read from its vision config (Qwen3-VL: 16 x 2 = 32)."""
+    patch, merge = vision_config.patch_size, vision_config.spatial_merge_size
+    if any(side % (patch * merge) for side in image_size):
+        raise ValueError(
+            f"--policy.image_size: expected (height, width), each a multiple of {patch * merge} "
+            f"(the backbone's patch {patch} x merge {merge}), found {tuple(image_size)}"
+        )
 
 
 def tokens_per_image(image_size: tuple[int, int], patch_size: int, merge_size: int) -> int:

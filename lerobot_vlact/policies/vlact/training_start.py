@@ -2,10 +2,9 @@
 
 The dataset, not the checkpoint, decides the data-dependent fields: the mixture's embodiment
 table (or none), the control rate, the state width, the native joint references (see
-`_adopt_joint_references`) and, when unset, the robot name. A run started
-from a checkpoint with `--policy.path` also reports the pre-training-only settings it does not
-inherit (see `PRETRAINING_ONLY`): each change is one log line, and each can be set again on the
-command line.
+`_adopt_joint_references`) and, when unset, the robot name (the dataset's `robot_type`: the one
+place it is adopted). A run started from a checkpoint with `--policy.path` also reports the
+pre-training settings it does not inherit (see `stage_policy`). Each change is one log line.
 """
 
 from __future__ import annotations
@@ -17,10 +16,9 @@ import numpy as np
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from lerobot_vlact.data.mixture.format import read_mixture_metadata
+from lerobot_vlact.data.mixture.format import COLUMN_PREFIX, read_mixture_metadata
 from lerobot_vlact.feature_names import feature_names
 
-from .configuration_vlact import PRETRAINING_ONLY
 from .dataset_checks import check_embodiment_ids, check_finite, finite_statistics
 from .embodiment_choice import checkpoint_table, file_note, settle_embodiment
 
@@ -30,6 +28,7 @@ logger = logging.getLogger(__name__)
 def adopt_dataset(config, dataset_meta) -> list[str]:
     """Fill the data-dependent config fields from the training dataset; returns what changed."""
     changes = []
+    _drop_mixture_columns(config)
     root = getattr(dataset_meta, "root", None)
     features = getattr(dataset_meta, "features", {}) or {}
     mixture = read_mixture_metadata(root, features)
@@ -61,6 +60,13 @@ def adopt_dataset(config, dataset_meta) -> list[str]:
             check_embodiment_ids(root, len(table))
     changes += _adopt_joint_references(config, dataset_meta, robot=config.action_layout and not table)
     return changes
+
+
+def _drop_mixture_columns(config) -> None:
+    """A mixture's per-frame columns (embodiment id, sample weight) arrive in `input_features` with
+    the dataset's features: the policy reads them from the batch, they are never normalised inputs."""
+    for key in [k for k in config.input_features if k.startswith(COLUMN_PREFIX)]:
+        del config.input_features[key]
 
 
 def _adopt_joint_references(config, dataset_meta, robot: bool) -> list[str]:
@@ -148,20 +154,6 @@ def _adopt_state(config, features: dict) -> list[str]:
         config.input_features[OBS_STATE] = PolicyFeature(FeatureType.STATE, shape)
         return [f"'{OBS_STATE}' shape {tuple(current.shape)} -> {shape} (from the dataset)"]
     return []
-
-
-def report_inherited(config) -> list[str]:
-    """Pre-training settings a run started from this checkpoint changes (then forgets the record)."""
-    record, config.trained_with = config.trained_with, None
-    if not record or config.pretrained_path is None:
-        return []
-    changes = []
-    for key, default in PRETRAINING_ONLY.items():
-        before, now = record.get(key, default), getattr(config, key)
-        if before != now:
-            how = "the fine-tuning default" if now == default else "set for this run"
-            changes.append(f"{key}: {before!r} in the checkpoint's run -> {now!r} ({how}; set --policy.{key} to change)")
-    return changes
 
 
 def log_changes(changes: list[str], source) -> None:
