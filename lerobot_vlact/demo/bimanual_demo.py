@@ -37,6 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_vlact.embodiments import wrap_angle
+
 ARM_JOINTS = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate")
 MOTORS = [f"{side}_{j}" for side in ("left", "right") for j in (*ARM_JOINTS, "gripper")]
 CAMERAS = ("observation.images.cam_high", "observation.images.cam_left_wrist",
@@ -51,11 +53,6 @@ TASKS = (
     "grab the cup with the left arm and put it on the coaster",
     "pick up the hammer with the right arm and beat the block",
 )
-
-
-def wrap(angle: np.ndarray) -> np.ndarray:
-    """Angles to [-pi, pi)."""
-    return np.remainder(angle + math.pi, 2 * math.pi) - math.pi
 
 
 def _min_jerk(frames: int) -> np.ndarray:
@@ -95,7 +92,7 @@ def episode_actions(seed: int, episode: int, frames: int) -> np.ndarray:
     rng = np.random.default_rng([seed, episode])
     actions = np.concatenate([_arm(rng, frames, 1.0), _arm(rng, frames, -1.0)], axis=1)
     joints = [i for i in range(14) if i not in GRIPPERS]
-    actions[:, joints] = wrap(actions[:, joints])
+    actions[:, joints] = wrap_angle(actions[:, joints])
     return actions.astype(np.float32)
 
 
