@@ -27,7 +27,7 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.policies.rtc.configuration_rtc import RTCConfig
 
 from lerobot_vlact import VLActConfig, VLActPolicy, make_vlact_pre_post_processors
-from lerobot_vlact.policies.vlact.heads import HEAD_BUILDERS
+from lerobot_vlact.policies.vlact.heads import FLOW_HEADS, HEAD_NAMES, HEADS
 from lerobot_vlact.testing.tiny_backbone import make_config, make_tiny_backbone, make_tokenizer
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -38,7 +38,7 @@ PAPER_HEADS = dict(oft_hidden_dim=5120, pi_width=1024, pi_depth=28, pi_heads=16,
                    gr00t_width=768, gr00t_depth=16, gr00t_heads=12)
 PROXY_HEADS = dict(oft_hidden_dim=384, pi_width=256, pi_depth=3, pi_heads=4, pi_mlp_dim=768,
                    gr00t_width=128, gr00t_depth=4, gr00t_heads=4)
-HEAD_SETS = (["oft"], ["pi"], ["gr00t"], ["oft", "pi", "gr00t"])
+HEAD_SETS = (*([name] for name in HEAD_NAMES), list(HEAD_NAMES))
 
 
 def policy_config(vlm: str, heads: list[str], head_dims: dict, device: str, dtype: str, **extra) -> VLActConfig:
@@ -60,8 +60,8 @@ def param_ratios(size: str, head_dims: dict) -> dict[str, float]:
         backbone = sum(p.numel() for p in vlm.parameters())
         hidden = vlm.config.text_config.hidden_size
         config = policy_config("unused", ["oft"], head_dims, "cpu", "float32")
-        return {name: sum(p.numel() for p in build(config, hidden, 8).parameters()) / backbone
-                for name, build in HEAD_BUILDERS.items()}
+        return {name: sum(p.numel() for p in spec.build(config, hidden, 8, 1).parameters()) / backbone
+                for name, spec in HEADS.items()}
 
 
 def main() -> None:
@@ -91,7 +91,7 @@ def main() -> None:
         stats = {k: {"mean": torch.zeros(d), "std": torch.ones(d)} for k, d in (("action", 7), ("observation.state", 8))}
         autocast = torch.autocast(device, dtype=getattr(torch, dtype), enabled=dtype != "float32")
         train, infer, rtc = {}, {}, {}
-        for heads in [["pi"], ["gr00t"], HEAD_SETS[-1]] if args.only_rtc_compile else HEAD_SETS:
+        for heads in [*([name] for name in FLOW_HEADS), HEAD_SETS[-1]] if args.only_rtc_compile else HEAD_SETS:
             torch.manual_seed(0)
             config = policy_config(vlm, heads, head_dims, device, dtype)
             policy = VLActPolicy(config).to(device)
@@ -103,12 +103,12 @@ def main() -> None:
                 train["+".join(heads)] = timed(training_step(policy, inputs, optimizer, autocast), args.repeats, device)
             if len(heads) == 1 and not args.only_rtc_compile:
                 policy.eval()
-                for steps in (4, 10) if heads[0] != "oft" else (None,):
+                for steps in (4, 10) if heads[0] in FLOW_HEADS else (None,):
                     if steps:
                         policy.heads[heads[0]].steps = steps
                     key = heads[0] + (f"@{steps}" if steps else "")
                     infer[key] = timed(lambda: policy.predict_action_chunk(inputs), args.repeats, device)
-            if len(heads) == 1 and heads[0] != "oft":
+            if len(heads) == 1 and heads[0] in FLOW_HEADS:
                 policy.eval()
                 rtc[heads[0]] = rtc_latency(policy, inputs, args.rtc_delay, args.repeats, device)
             del policy, optimizer
@@ -152,7 +152,7 @@ def compile_on_off(vlm, head_dims, device, dtype, inputs, autocast, args) -> dic
     policies, steps = {}, {}
     for name in ("eager", "compiled"):
         torch.manual_seed(0)
-        config = policy_config(vlm, ["oft", "pi", "gr00t"], head_dims, device, dtype, inference_head="pi",
+        config = policy_config(vlm, list(HEAD_NAMES), head_dims, device, dtype, inference_head="pi",
                                flow_steps=4, compile_model=name == "compiled")
         policies[name] = VLActPolicy(config).to(device)
         optimizer = torch.optim.AdamW(policies[name].get_optim_params(), lr=0.0)  # weights stay equal

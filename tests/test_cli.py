@@ -14,6 +14,7 @@ import torch
 from safetensors.torch import load_file
 
 from lerobot_vlact import VLActPolicy
+from lerobot_vlact.policies.vlact.heads import HEAD_NAMES
 
 from factories import BIN, SIZE, TINY_HEAD_FLAGS, run
 
@@ -128,7 +129,7 @@ def trained_three_heads(tiny_vlm, libero_demo, tmp_path_factory) -> Path:
 
 @pytest.mark.subprocess
 @pytest.mark.libero
-@pytest.mark.parametrize("head", ["oft", "pi", "gr00t"])
+@pytest.mark.parametrize("head", HEAD_NAMES)
 def test_eval_three_heads_with_each_inference_head(trained_three_heads, tmp_path, head):
     info = eval_one_libero_episode(trained_three_heads, tmp_path / "eval", f"--policy.inference_head={head}")
     assert info["overall"]["n_episodes"] == 1

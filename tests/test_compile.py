@@ -15,10 +15,11 @@ import torch
 from factories import TINY_HEADS, make_batch, make_config, make_stats
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
+from lerobot_vlact.policies.vlact.heads import HEAD_NAMES
 
 pytestmark = pytest.mark.slow  # torch.compile (inductor) builds kernels: minutes on 2 cores
 
-HEADS = ["oft", "pi", "gr00t"]
+HEADS = list(HEAD_NAMES)
 TOLERANCE = dict(rtol=1e-5, atol=1e-5)
 
 

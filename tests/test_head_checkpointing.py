@@ -7,12 +7,12 @@ import torch
 from factories import TINY_HEADS, make_batch, make_config, make_stats
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
-from lerobot_vlact.policies.vlact.heads import checkpointing
+from lerobot_vlact.policies.vlact.heads import FLOW_HEADS, checkpointing
 
 
 def loss_and_grads(tiny_vlm, enabled: bool):
     torch.manual_seed(0)
-    config = make_config(tiny_vlm, heads=["pi", "gr00t"], gradient_checkpointing=enabled, **TINY_HEADS)
+    config = make_config(tiny_vlm, heads=list(FLOW_HEADS), gradient_checkpointing=enabled, **TINY_HEADS)
     policy = VLActPolicy(config).train()
     pre, _ = make_vlact_pre_post_processors(config, make_stats())
     batch = pre(make_batch())

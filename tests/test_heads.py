@@ -9,8 +9,9 @@ from factories import TINY_HEADS, adamw, make_batch, make_config, make_stats
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.policies.vlact.config_errors import VLActConfigError
 from lerobot_vlact.policies.vlact import backbone as backbone_module
+from lerobot_vlact.policies.vlact.heads import FLOW_HEADS, HEAD_NAMES, HeadInputs
 
-HEAD_SETS = [["oft"], ["pi"], ["gr00t"], ["oft", "pi", "gr00t"]]
+HEAD_SETS = [[name] for name in HEAD_NAMES] + [list(HEAD_NAMES)]
 
 
 def build(tiny_vlm, heads, seed=0, **overrides):
@@ -23,9 +24,9 @@ def build(tiny_vlm, heads, seed=0, **overrides):
 
 def sample_error(policy, batch, noise) -> dict[str, float]:
     z, z_mask = policy._encode(batch)
-    extras = policy._extras(batch, policy.layout.targets(batch, policy.config.chunk_size).embodiment_id)
+    inputs = policy._head_inputs(batch, policy.layout.targets(batch, policy.config.chunk_size).embodiment_id)
     return {
-        name: (head.sample(z, z_mask, extras, noise=noise) - batch["action"]).abs().mean().item()
+        name: (head.sample(z, z_mask, inputs, noise=noise) - batch["action"]).abs().mean().item()
         for name, head in policy.heads.items()
     }
 
@@ -52,7 +53,7 @@ def test_heads_overfit_one_batch_and_flow_samples_approach_targets(tiny_vlm, hea
         assert last < 0.1 * first, (name, first, last)
     with torch.no_grad():
         error_after = sample_error(policy, batch, noise)
-    for name in set(heads) & {"pi", "gr00t"}:
+    for name in set(heads) & set(FLOW_HEADS):
         assert error_after[name] < 0.2 * error_before[name], (name, error_before[name], error_after[name])
 
 
@@ -66,14 +67,14 @@ def count_backbone_calls(monkeypatch) -> list:
 
 
 def test_backbone_runs_once_per_step_and_once_per_chunk(tiny_vlm, monkeypatch):
-    policy, pre = build(tiny_vlm, ["oft", "pi", "gr00t"], flow_noise_draws=3, flow_steps=10)
+    policy, pre = build(tiny_vlm, list(HEAD_NAMES), flow_noise_draws=3, flow_steps=10)
     batch = pre(make_batch())
     calls = count_backbone_calls(monkeypatch)
     loss, info = policy.forward(batch)
     loss.backward()
     assert len(calls) == 1
     assert set(info) == {"loss_oft", "loss_pi", "loss_gr00t"}
-    for head in ("pi", "gr00t"):
+    for head in FLOW_HEADS:
         policy.config.inference_head = head
         calls.clear()
         policy.predict_action_chunk(batch)
@@ -88,7 +89,7 @@ def test_total_loss_is_the_weighted_sum(tiny_vlm):
     assert total.item() == pytest.approx(info["loss_oft"] + 0.5 * info["loss_pi"], rel=1e-6)
 
 
-@pytest.mark.parametrize("head", ["oft", "pi", "gr00t"])
+@pytest.mark.parametrize("head", HEAD_NAMES)
 def test_each_head_alone_sends_gradient_into_the_backbone(tiny_vlm, head):
     policy, pre = build(tiny_vlm, [head])
     batch = pre(make_batch())
@@ -102,7 +103,7 @@ def test_each_head_alone_sends_gradient_into_the_backbone(tiny_vlm, head):
     assert all(g is not None for g in grads) and sum(g.abs().sum() for g in grads) > 0
 
 
-@pytest.mark.parametrize("head", ["pi", "gr00t"])
+@pytest.mark.parametrize("head", FLOW_HEADS)
 def test_padded_latent_positions_do_not_change_flow_heads(tiny_vlm, head):
     policy, _ = build(tiny_vlm, [head])
     flow = policy.heads[head]
@@ -112,15 +113,15 @@ def test_padded_latent_positions_do_not_change_flow_heads(tiny_vlm, head):
     z = torch.randn(2, 9, policy.backbone.hidden_size, generator=g)
     z_mask = torch.ones(2, 9, dtype=torch.long)
     z_mask[0, :4] = 0  # left padding of the shorter prompt
-    extras = {"state": torch.randn(2, 8, generator=g), "embodiment_id": None}
+    inputs = HeadInputs(state=torch.randn(2, 8, generator=g))
     x_t, t = torch.randn(2, 4, 7, generator=g), torch.tensor([0.3, 0.7])
-    reference = flow.velocity(x_t, t, flow.context(z, z_mask, extras))
+    reference = flow.velocity(x_t, t, flow.context(z, z_mask, inputs))
     z_changed = z.clone()
     z_changed[0, :4] = 1e3 * torch.randn(4, z.shape[-1], generator=g)
-    changed = flow.velocity(x_t, t, flow.context(z_changed, z_mask, extras))
+    changed = flow.velocity(x_t, t, flow.context(z_changed, z_mask, inputs))
     assert torch.equal(reference, changed)
     z_changed[0, 5] += 1.0  # a real token does matter
-    assert not torch.equal(reference, flow.velocity(x_t, t, flow.context(z_changed, z_mask, extras)))
+    assert not torch.equal(reference, flow.velocity(x_t, t, flow.context(z_changed, z_mask, inputs)))
 
 
 @pytest.mark.parametrize("heads", HEAD_SETS, ids="+".join)
@@ -139,7 +140,7 @@ def test_save_load_round_trip_is_exact_for_every_head_set(tiny_vlm, heads, tmp_p
 
 
 def test_head_swap_keeps_the_backbone_and_reports_every_dropped_key(tiny_vlm, tmp_path):
-    pretrained, _ = build(tiny_vlm, ["oft", "pi", "gr00t"])
+    pretrained, _ = build(tiny_vlm, list(HEAD_NAMES))
     pretrained.save_pretrained(tmp_path)
     config = make_config(tiny_vlm, heads=["pi"], reset_heads=True, vlm_config=pretrained.config.vlm_config,
                          vlm_image_mean=[0.5] * 3, vlm_image_std=[0.5] * 3, **TINY_HEADS)
@@ -232,7 +233,7 @@ def test_gr00t_embodiment_projections_route_per_sample_and_absent_ones_get_zero_
         assert torch.count_nonzero(grad[1]) == 0 and torch.count_nonzero(layer.bias.grad[1]) == 0
     z, z_mask = policy._encode(batch)
     noise = torch.randn(2, 4, 20)
-    routed = head.sample(z, z_mask, policy._extras(batch, torch.tensor([0, 2])), noise=noise)
-    same_first = head.sample(z, z_mask, policy._extras(batch, torch.tensor([0, 0])), noise=noise)
+    routed = head.sample(z, z_mask, policy._head_inputs(batch, torch.tensor([0, 2])), noise=noise)
+    same_first = head.sample(z, z_mask, policy._head_inputs(batch, torch.tensor([0, 0])), noise=noise)
     torch.testing.assert_close(routed[0], same_first[0], atol=1e-5, rtol=0)  # row 0 kept its projection
     assert (routed[1] - same_first[1]).abs().max() > 1e-3  # row 1 switched projections

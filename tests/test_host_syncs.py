@@ -15,6 +15,7 @@ from factories import TINY_HEADS, make_batch, make_config, make_stats
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.embodiments import get_embodiment
+from lerobot_vlact.policies.vlact.heads import HEAD_NAMES
 from lerobot_vlact.testing.host_syncs import HostSyncs
 
 
@@ -65,11 +66,11 @@ def test_predict_action_chunk_has_no_host_sync_after_the_backbone(tiny_vlm, layo
     torch.manual_seed(0)
     # layout: a pre-trained backbone's table of three embodiments, acting as LIBERO's Franka
     extra = {"mixture_embodiments": TABLE, "embodiment": "franka_libero", "dataset_fps": 20.0} if layout else {}
-    config = make_config(tiny_vlm, heads=["oft", "pi", "gr00t"], **TINY_HEADS, **extra)
+    config = make_config(tiny_vlm, heads=list(HEAD_NAMES), **TINY_HEADS, **extra)
     policy = VLActPolicy(config).eval()
     pre, _ = make_vlact_pre_post_processors(config, make_stats())
     obs = pre(make_batch(with_action=False))
-    for head in ("oft", "pi", "gr00t"):
+    for head in HEAD_NAMES:
         policy.config.inference_head = head
         backbone_calls, after = syncs_after_the_backbone(policy, obs)
         assert after == [], (head, after)
@@ -80,7 +81,7 @@ def test_a_training_step_reads_the_host_once_for_logging(tiny_vlm):
     """Two embodiments, three heads, captions off: VLAct's own code asks the device for one read
     per step (the logged per-head losses); what transformers' Qwen3-VL reads is reported."""
     torch.manual_seed(0)
-    config = make_config(tiny_vlm, heads=["oft", "pi", "gr00t"], mixture_embodiments=TABLE[:2], dataset_fps=20.0,
+    config = make_config(tiny_vlm, heads=list(HEAD_NAMES), mixture_embodiments=TABLE[:2], dataset_fps=20.0,
                          **TINY_HEADS)
     config.output_features["action"] = type(config.output_features["action"])(config.output_features["action"].type, (20,))
     policy = VLActPolicy(config).train()

@@ -21,6 +21,7 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot_vlact import VLActConfig, VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.embodiments import Embodiment
 from lerobot_vlact.policies.vlact.action_layout import ActionLayout
+from lerobot_vlact.policies.vlact.heads import HeadInputs
 from lerobot_vlact.policies.vlact.training_start import adopt_dataset
 from lerobot_vlact.processors.raw_state import RAW_STATE_KEY
 from lerobot_vlact.testing.host_syncs import HostSyncs
@@ -171,7 +172,7 @@ def test_an_arm_trained_past_180_degrees_is_commanded_past_180(tiny_vlm, tmp_pat
     pre, _ = make_pre_post_processors(policy.config, pretrained_path=str(model_dir))
     frame = LeRobotDataset("local/arm", root=data)[12]  # shoulder pan at 190
     batch = pre({k: frame[k] for k in ("observation.images.front", "observation.state", "task")})
-    layout = policy.heads["oft"].sample(*policy._encode(batch), {})[..., 0]
+    layout = policy.heads["oft"].sample(*policy._encode(batch), HeadInputs())[..., 0]
     old_answer = torch.rad2deg(torch.remainder(layout + math.pi, 2 * math.pi) - math.pi)
     assert (old_answer < -150).all(), old_answer  # learnt as -170 on the circle: the old code answered that
     with_state = policy.predict_action_chunk(batch)[..., 0]

@@ -11,6 +11,7 @@ from factories import TINY_HEADS, make_batch, make_config, make_stats
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.embodiments import Embodiment, get_embodiment
+from lerobot_vlact.policies.vlact.heads import HeadInputs
 
 REPO = Path(__file__).resolve().parents[1]
 SO100 = str(REPO / "configs/embodiments/so100_joints.yaml")
@@ -131,7 +132,7 @@ def test_policy_maps_native_actions_into_the_layout_and_back(tiny_vlm):
     obs = pre(make_batch(with_action=False))
     chunk = policy.predict_action_chunk(obs)
     assert chunk.shape == (2, 4, 7)
-    layout_chunk = policy.heads["oft"].sample(*policy._encode(obs), {})
+    layout_chunk = policy.heads["oft"].sample(*policy._encode(obs), HeadInputs())
     torch.testing.assert_close(chunk, libero.from_layout(layout_chunk, fps=20.0))
     native = post(policy.select_action(obs))
     assert native.shape == (2, 7) and torch.equal(native, post(chunk[:, 0]))

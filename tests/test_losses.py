@@ -17,9 +17,10 @@ from factories import TINY_HEADS, make_batch, make_config, make_stats
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.embodiments import get_embodiment
+from lerobot_vlact.policies.vlact.heads import HEAD_NAMES
 
 DEG = math.pi / 180
-HEADS = ["oft", "pi", "gr00t"]
+HEADS = list(HEAD_NAMES)
 FRANKA, AGILEX = get_embodiment("franka_libero"), get_embodiment("agilex")
 
 

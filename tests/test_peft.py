@@ -17,6 +17,7 @@ from safetensors.torch import load_file
 from test_cli import eval_one_libero_episode, train_args
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
+from lerobot_vlact.policies.vlact.heads import HEAD_NAMES
 
 PROJECTIONS = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj")
 
@@ -25,7 +26,7 @@ PROJECTIONS = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "
 def base_checkpoint(tiny_vlm, tmp_path_factory) -> Path:
     """A VLAct checkpoint with three heads, standing in for a released backbone."""
     torch.manual_seed(0)
-    config = make_config(tiny_vlm, heads=["oft", "pi", "gr00t"], **TINY_HEADS)
+    config = make_config(tiny_vlm, heads=list(HEAD_NAMES), **TINY_HEADS)
     policy = VLActPolicy(config)
     path = tmp_path_factory.mktemp("base")
     policy.save_pretrained(path)

@@ -15,6 +15,7 @@ from lerobot.policies.rtc.configuration_rtc import RTCConfig
 from lerobot.rollout.inference.rtc import RTCInferenceEngine, supports_rtc_inference
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
+from lerobot_vlact.policies.vlact.heads import FLOW_HEADS
 
 CHUNK = 8
 
@@ -34,7 +35,7 @@ def build(tiny_vlm, head, rtc=True, **overrides):
     return policy, pre, post
 
 
-@pytest.mark.parametrize("head", ["pi", "gr00t"])
+@pytest.mark.parametrize("head", FLOW_HEADS)
 def test_without_a_previous_chunk_the_rtc_chunk_is_the_plain_chunk(tiny_vlm, head):
     policy, pre, _ = build(tiny_vlm, head)
     plain, _, _ = build(tiny_vlm, head, rtc=False)
@@ -66,7 +67,7 @@ def test_the_first_delay_actions_follow_the_previous_chunk(tiny_vlm, head, layou
 
 
 def test_lerobot_rollout_accepts_the_flow_heads_and_not_oft(tiny_vlm):
-    for head in ("pi", "gr00t"):
+    for head in FLOW_HEADS:
         assert supports_rtc_inference(build(tiny_vlm, head, rtc=False)[0])
     assert not supports_rtc_inference(build(tiny_vlm, "oft", rtc=False)[0])
 

@@ -18,7 +18,7 @@ from lerobot_vlact.embodiments import LAYOUT_DIM
 
 from .config_errors import cli_visible_errors
 from .embodiment_choice import file_turns_layout_on, settle_embodiment
-from .heads.registry import HEAD_CLASSES, HEAD_NAMES
+from .heads.registry import FIELD_GROUPS, FLOW_HEADS, HEAD_NAMES
 
 DEFAULT_VLM = "Qwen/Qwen3-VL-4B-Instruct"
 DTYPES = ("float32", "bfloat16", "float16")
@@ -29,14 +29,17 @@ NAN_ACTIONS = ("error", "mask")
 PRETRAINING_ONLY = {"freeze_vision_encoder": False, "freeze_llm_layers": 0.0, "caption_data": None,
                     "caption_image_root": None, "embodiment_loss_weights": {}}
 ATTN_IMPLEMENTATIONS = (None, "eager", "sdpa", "flash_attention_2")
-FLOW_HEADS = tuple(name for name, head in HEAD_CLASSES.items() if head.is_flow)  # real-time chunking applies
 COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
 
 
 @PreTrainedConfig.register_subclass("vlact")
 @dataclass
-class VLActConfig(PreTrainedConfig):
+class VLActConfig(PreTrainedConfig, *FIELD_GROUPS):
     """Configuration of the VLAct policy: a Qwen3-VL backbone read by continuous action heads.
+
+    Each head's own fields (oft_*, pi_*, gr00t_*, the flow heads' flow_*, a plugin head's) come
+    from its field group (`heads/<head>.py`, listed by `heads/registry.py`); they are fields of
+    this class like the ones below.
 
     Args:
         vlm_name_or_path: Qwen3-VL checkpoint, a hub id or a local folder. Its weights are loaded
@@ -89,23 +92,14 @@ class VLActConfig(PreTrainedConfig):
         chunk_size: number of future actions predicted per chunk (the paper pre-trains with 50).
         n_action_steps: actions executed from each chunk before predicting the next one
             (unset: chunk_size).
-        heads: action heads trained on the one backbone pass (any non-empty subset of
-            oft, pi, gr00t; the paper pre-trains all three: L_action = L_OFT + L_PI + L_GR00T).
+        heads: action heads trained on the one backbone pass (any non-empty subset of the
+            registry's heads: oft, pi, gr00t and installed plugins; the paper pre-trains all three
+            built-ins: L_action = L_OFT + L_PI + L_GR00T).
         head_loss_weights: per-head loss weight (missing heads weigh 1).
         inference_head: the head `select_action` uses (default: the first of `heads`).
         reset_heads: when loading weights from a checkpoint, keep only its backbone and
             initialise the heads afresh (fine-tuning with a new head or a new action space).
             Applied once: the run's own checkpoints store it as false.
-        oft_hidden_dim: width of the OFT MLP (the paper: 5120 for the 2560-wide 4B backbone).
-        oft_num_blocks: residual blocks in the OFT MLP (the paper: 2).
-        pi_width, pi_depth, pi_heads, pi_mlp_dim: the PI action expert (Qwen3-0.6B-sized
-            layers: 28 x 1024, 16 heads, MLP 3072).
-        gr00t_width, gr00t_depth, gr00t_heads: the GR00T DiT (16 x 768, 12 heads).
-        gr00t_use_state: add a proprioceptive state token to the GR00T head (its embodiment-specific
-            projections are one per entry of the embodiment table).
-        flow_noise_draws: noise draws per sample per training step (R), reusing one backbone pass.
-        flow_steps: Euler integration steps at inference.
-        flow_beta_alpha, flow_beta_beta, flow_time_scale: t = scale * (1 - s), s ~ Beta(alpha, beta).
         caption_data: image-caption (or other VLM) data co-trained at every step with the VLM's
             own cross-entropy on assistant tokens: LLaVA-style .json/.jsonl, a `datasets` folder
             or parquet (see `lerobot_vlact/data/captions/records.py`). None: no caption stream.
@@ -175,21 +169,6 @@ class VLActConfig(PreTrainedConfig):
     head_loss_weights: dict[str, float] = field(default_factory=dict)
     inference_head: str | None = None
     reset_heads: bool = False
-    oft_hidden_dim: int = 5120
-    oft_num_blocks: int = 2
-    pi_width: int = 1024
-    pi_depth: int = 28
-    pi_heads: int = 16
-    pi_mlp_dim: int = 3072
-    gr00t_width: int = 768
-    gr00t_depth: int = 16
-    gr00t_heads: int = 12
-    gr00t_use_state: bool = True
-    flow_noise_draws: int = 2
-    flow_steps: int = 4
-    flow_beta_alpha: float = 1.5
-    flow_beta_beta: float = 1.0
-    flow_time_scale: float = 0.999
 
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
@@ -286,11 +265,8 @@ class VLActConfig(PreTrainedConfig):
             )
         if self.inference_head is not None and self.inference_head not in self.heads:
             raise ValueError(f"--policy.inference_head: expected one of {self.heads}, found {self.inference_head!r}")
-        if self.flow_noise_draws < 1 or self.flow_steps < 1:
-            raise ValueError(
-                "--policy.flow_noise_draws / --policy.flow_steps: expected >= 1, "
-                f"found {self.flow_noise_draws} / {self.flow_steps}"
-            )
+        for group in FIELD_GROUPS:
+            group.check(self)
 
     def check_deployment(self) -> None:
         """RTC needs a flow inference head; compile_mode must be one torch.compile knows."""

@@ -16,7 +16,7 @@ from huggingface_hub.utils import validate_repo_id
 
 from lerobot_vlact.embodiments import SLOT_NAMES
 
-from .heads.registry import HEAD_CLASSES
+from .heads.registry import FLOW_HEADS
 
 
 def hub_base_model(name_or_path: str) -> str | None:
@@ -115,7 +115,7 @@ def vlact_model_card(config, layout, cfg=None, dataset_repo_id: str | None = Non
         f"**What it is:** {checkpoint_kind(config, acting)}.", "",
         f"- backbone: {backbone} at revision `{revision}`",
         f"- heads: {heads}; acting head: `{config.active_inference_head}`"
-        + (f" ({config.flow_steps} Euler steps)" if HEAD_CLASSES[config.active_inference_head].is_flow else ""),
+        + (f" ({config.flow_steps} Euler steps)" if config.active_inference_head in FLOW_HEADS else ""),
         f"- predicts {action}; embodiment in the prompt: {prompt}",
         f"- datasets: {', '.join(datasets) or 'unknown'}", "",
         "## Embodiments and layout slots", "",

@@ -34,10 +34,12 @@ from .backbone import QwenVLBackbone
 from .base_flags import warn_unhonoured_flags
 from .backbone_files import save_backbone_files
 from .compile import compile_policy
-from .configuration_vlact import FLOW_HEADS, VLActConfig
+from .configuration_vlact import VLActConfig
 from .freezing import freeze_backbone
-from .heads import HEAD_BUILDERS
+from .heads.base import HeadInputs
 from .heads.checkpointing import enable_head_checkpointing
+from .heads.queries import assign_query_positions, query_embeddings
+from .heads.registry import FLOW_HEADS, HEADS
 from .hub_access import check_push_access
 from .model_card import vlact_model_card
 from .peft_targets import default_peft_targets
@@ -70,11 +72,11 @@ class VLActPolicy(PreTrainedPolicy):
         state = config.input_features.get(OBS_STATE)
         state_dim = state.shape[0] if state is not None else 0
         self.heads = nn.ModuleDict({
-            name: HEAD_BUILDERS[name](config, self.backbone.hidden_size, state_dim, self.layout.num_embodiments)
+            name: HEADS[name].build(config, self.backbone.hidden_size, state_dim, self.layout.num_embodiments)
             for name in config.heads
         })
-        # Action-query tokens are in the prompt whenever a head reads them, for every head alike.
-        self.n_queries = max(head.n_queries for head in self.heads.values())
+        # Every query-owning head's block of action-query tokens ends the prompt, whichever head reads.
+        self.n_queries = assign_query_positions(self.heads)
         self._caption_stream: CaptionStream | None = None
         self._training_steps = 0
         enable_head_checkpointing(self.heads, config.gradient_checkpointing)
@@ -180,11 +182,10 @@ class VLActPolicy(PreTrainedPolicy):
         instructions = list(batch[PROMPT_KEY])
         names = self.layout.prompt_names(batch, len(instructions))
         prompts = [format_prompt(name, text) for name, text in zip(names, instructions)]
-        queries = next((h.query_embeddings for h in self.heads.values() if h.n_queries), None)
-        return self.backbone(images, prompts, self.n_queries, queries)
+        return self.backbone(images, prompts, self.n_queries, query_embeddings(self.heads))
 
-    def _extras(self, batch: dict, embodiment_id: Tensor) -> dict:
-        return {"state": batch.get(OBS_STATE), "embodiment_id": embodiment_id}
+    def _head_inputs(self, batch: dict, embodiment_id: Tensor) -> HeadInputs:
+        return HeadInputs(state=batch.get(OBS_STATE), embodiment_id=embodiment_id)
 
     def forward(self, batch: dict, reduction: str = "mean") -> tuple[Tensor, dict]:
         """Loss and per-head losses (python floats). `reduction="none"` gives the (B,) per-sample
@@ -195,8 +196,8 @@ class VLActPolicy(PreTrainedPolicy):
             self._warn_unused_cameras(batch)
         targets: ActionTargets = self.layout.targets(batch, self.config.chunk_size)
         z, z_mask = self._encode(batch)
-        extras = self._extras(batch, targets.embodiment_id)
-        per_head = {name: head.loss(z, z_mask, targets, extras) for name, head in self.heads.items()}
+        inputs = self._head_inputs(batch, targets.embodiment_id)
+        per_head = {name: head.loss(z, z_mask, targets, inputs) for name, head in self.heads.items()}
         per_sample = sum(self.config.head_weight(name) * loss for name, loss in per_head.items())
         weighted = per_sample * targets.weight
         logged = {f"loss_{name}": (loss * targets.weight).mean() for name, loss in per_head.items()}
@@ -256,11 +257,11 @@ class VLActPolicy(PreTrainedPolicy):
         if prev_chunk_left_over is not None:
             guidance = prefix_guidance(self.config, self.rtc_processor, prev_chunk_left_over.to(device),
                                        inference_delay, execution_horizon, batch_size, self.layout.to_layout)
-        extras = self._extras(batch, self.layout.inference_ids(batch_size, device))
+        inputs = self._head_inputs(batch, self.layout.inference_ids(batch_size, device))
         with self._autocast(device):
             z, z_mask = self._encode(batch)
             sample_kwargs = {"guidance": guidance} if guidance is not None else {}
-            chunk = head.sample(z, z_mask, extras, noise=noise, **sample_kwargs).float()
+            chunk = head.sample(z, z_mask, inputs, noise=noise, **sample_kwargs).float()
         return self.layout.to_native(chunk, batch.get(RAW_STATE_KEY))
 
     @torch.no_grad()

@@ -21,7 +21,8 @@ import torch
 from lerobot.policies.rtc.modeling_rtc import RTCProcessor
 from torch import Tensor
 
-from .configuration_vlact import FLOW_HEADS, VLActConfig
+from .configuration_vlact import VLActConfig
+from .heads.registry import FLOW_HEADS
 
 
 def rtc_processor_for(config: VLActConfig) -> RTCProcessor | None:

@@ -1,9 +1,11 @@
-"""Action heads; the registry (`registry.py`) lists them."""
+"""Action heads; the registry (`registry.py`) lists them, `spec.py` is the contract's entry."""
 
-from .base import ActionHead
+from .base import ActionHead, HeadInputs
 from .gr00t import GR00THead
 from .oft import OFTHead
 from .pi import PIHead
-from .registry import HEAD_BUILDERS, HEAD_NAMES
+from .registry import FLOW_HEADS, HEAD_NAMES, HEADS
+from .spec import HeadFields, HeadSpec
 
-__all__ = ["HEAD_BUILDERS", "HEAD_NAMES", "ActionHead", "GR00THead", "OFTHead", "PIHead"]
+__all__ = ["FLOW_HEADS", "HEADS", "HEAD_NAMES", "ActionHead", "GR00THead", "HeadFields", "HeadInputs", "HeadSpec",
+           "OFTHead", "PIHead"]

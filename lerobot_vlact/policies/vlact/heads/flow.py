@@ -14,12 +14,49 @@ optionally steered by real-time chunking guidance (policies/vlact/rtc.py).
 from __future__ import annotations
 
 from abc import abstractmethod
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
-from .base import ActionHead, per_sample_mean
-from .wrap import WrapLoss, wrap_term
+from .base import ActionHead, HeadInputs, per_sample_mean
+from .spec import HeadFields
+from .wrap import WrapLoss, wrap_loss_from, wrap_term
+
+
+@dataclass
+class FlowFields(HeadFields):
+    """Shared by the flow heads (PI, GR00T).
+    flow_noise_draws: noise draws per sample per training step (R), reusing one backbone pass.
+    flow_steps: Euler integration steps at inference.
+    flow_beta_alpha, flow_beta_beta, flow_time_scale: t = scale * (1 - s), s ~ Beta(alpha, beta)."""
+
+    flow_noise_draws: int = 2
+    flow_steps: int = 4
+    flow_beta_alpha: float = 1.5
+    flow_beta_beta: float = 1.0
+    flow_time_scale: float = 0.999
+
+    def check(self) -> None:
+        if self.flow_noise_draws < 1 or self.flow_steps < 1:
+            raise ValueError(
+                "--policy.flow_noise_draws / --policy.flow_steps: expected >= 1, "
+                f"found {self.flow_noise_draws} / {self.flow_steps}"
+            )
+
+
+def flow_args(config) -> dict:
+    """The `FlowHead` keyword arguments from the policy config (FlowFields, chunk, action width, wrap)."""
+    return dict(
+        chunk_size=config.chunk_size,
+        action_dim=config.action_dim,
+        noise_draws=config.flow_noise_draws,
+        steps=config.flow_steps,
+        beta_alpha=config.flow_beta_alpha,
+        beta_beta=config.flow_beta_beta,
+        time_scale=config.flow_time_scale,
+        wrap=wrap_loss_from(config),
+    )
 
 
 def repeat_batch(value, times: int):
@@ -37,6 +74,7 @@ class FlowHead(ActionHead):
     """A head that predicts velocities; subclasses define `context` and `velocity`."""
 
     is_flow = True
+    compile_targets = ("velocity",)
 
     def __init__(self, chunk_size: int, action_dim: int, noise_draws: int, steps: int,
                  beta_alpha: float, beta_beta: float, time_scale: float, wrap: WrapLoss | None = None):
@@ -51,7 +89,7 @@ class FlowHead(ActionHead):
         self.beta_beta = beta_beta
 
     @abstractmethod
-    def context(self, z: Tensor, z_mask: Tensor, extras: dict) -> dict:
+    def context(self, z: Tensor, z_mask: Tensor, inputs: HeadInputs) -> dict:
         """Everything derived from z (and state) once per backbone pass: batch-first tensors."""
 
     @abstractmethod
@@ -63,9 +101,9 @@ class FlowHead(ActionHead):
         s = torch.distributions.Beta(alpha, torch.full_like(alpha, self.beta_beta), validate_args=False).sample()
         return self.time_scale * (1.0 - s)
 
-    def loss(self, z: Tensor, z_mask: Tensor, targets, extras: dict) -> Tensor:
+    def loss(self, z: Tensor, z_mask: Tensor, targets, inputs: HeadInputs) -> Tensor:
         draws, batch = self.noise_draws, targets.actions.shape[0]
-        context = repeat_batch(self.context(z, z_mask, extras), draws)
+        context = repeat_batch(self.context(z, z_mask, inputs), draws)
         actions = targets.actions.repeat(draws, 1, 1)
         valid = targets.valid.repeat(draws, 1, 1)
         noise = torch.randn_like(actions)
@@ -80,10 +118,11 @@ class FlowHead(ActionHead):
             loss = loss + wrap_term(self.wrap, clean, actions, on_joints)
         return loss.view(draws, batch).mean(0)
 
-    def sample(self, z: Tensor, z_mask: Tensor, extras: dict, noise: Tensor | None = None, guidance=None) -> Tensor:
+    def sample(self, z: Tensor, z_mask: Tensor, inputs: HeadInputs, noise: Tensor | None = None,
+               guidance=None) -> Tensor:
         """Euler from noise (t = 0) to actions (t = 1). `guidance` (`rtc.PrefixGuidance`): real-time
         chunking steers every step's velocity towards the previous chunk's actions."""
-        context = self.context(z, z_mask, extras)
+        context = self.context(z, z_mask, inputs)
         x = noise if noise is not None else torch.randn(
             z.shape[0], self.chunk_size, self.action_dim, device=z.device
         )

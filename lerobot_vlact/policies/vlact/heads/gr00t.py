@@ -11,14 +11,29 @@ sync; an embodiment absent from a batch gets zero gradient (see `embodiment_line
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from torch import Tensor, nn
 
-from .base import init_linear
+from .base import HeadInputs, init_linear
 from .checkpointing import run_blocks
 from .embodiment_linear import EmbodimentLinear
-from .flow import FlowHead
+from .flow import FlowHead, flow_args
 from .layers import Attention, TimeEmbedding, feed_forward, zero_init
+from .spec import HeadFields
+
+
+@dataclass
+class GR00TFields(HeadFields):
+    """gr00t_width, gr00t_depth, gr00t_heads: the GR00T DiT (16 x 768, 12 heads).
+    gr00t_use_state: add a proprioceptive state token to the GR00T head (its embodiment-specific
+    projections are one per entry of the embodiment table)."""
+
+    gr00t_width: int = 768
+    gr00t_depth: int = 16
+    gr00t_heads: int = 12
+    gr00t_use_state: bool = True
 
 
 class DiTBlock(nn.Module):
@@ -64,16 +79,16 @@ class GR00THead(FlowHead):
         zero_init(self.final_ada)
         nn.init.trunc_normal_(self.position, std=0.02)
 
-    def context(self, z: Tensor, z_mask: Tensor, extras: dict) -> dict:
+    def context(self, z: Tensor, z_mask: Tensor, inputs: HeadInputs) -> dict:
         z = self.z_norm(z.to(self.z_norm.weight.dtype))
-        ids = extras.get("embodiment_id")
+        ids = inputs.embodiment_id
         ids = torch.zeros(z.shape[0], dtype=torch.long, device=z.device) if ids is None else ids.long()
         context = {"kv": [b.attn.project_kv(z) if b.is_cross else None for b in self.blocks],
                    "mask": z_mask, "ids": ids}
         if self.use_state:
-            if extras.get("state") is None:
+            if inputs.state is None:
                 raise KeyError("GR00T head with a state token: expected 'observation.state' in the batch, found none")
-            context["state_token"] = self.state_in(extras["state"].float(), ids)[:, None]
+            context["state_token"] = self.state_in(inputs.state.float(), ids)[:, None]
         return context
 
     def velocity(self, x_t: Tensor, t: Tensor, context: dict) -> Tensor:
@@ -87,3 +102,10 @@ class GR00THead(FlowHead):
         shift, scale = self.final_ada(cond)[:, None].chunk(2, dim=-1)
         x = self.final_norm(x) * (1 + scale) + shift
         return self.action_out(x[:, -self.chunk_size :], context["ids"])
+
+
+def build_gr00t(config, z_dim: int, state_dim: int, num_embodiments: int) -> GR00THead:
+    return GR00THead(
+        z_dim, config.gr00t_width, config.gr00t_depth, config.gr00t_heads,
+        state_dim if config.gr00t_use_state else 0, num_embodiments, **flow_args(config),
+    )

@@ -8,11 +8,23 @@ whatever is frozen below and are re-initialised with the head.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from torch import Tensor, nn
 
-from .base import ActionHead, init_linear, per_sample_mean
-from .wrap import WrapLoss, wrap_term
+from .base import ActionHead, HeadInputs, init_linear, per_sample_mean
+from .spec import HeadFields
+from .wrap import WrapLoss, wrap_loss_from, wrap_term
+
+
+@dataclass
+class OFTFields(HeadFields):
+    """oft_hidden_dim: width of the OFT MLP (the paper: 5120 for the 2560-wide 4B backbone).
+    oft_num_blocks: residual blocks in the OFT MLP (the paper: 2)."""
+
+    oft_hidden_dim: int = 5120
+    oft_num_blocks: int = 2
 
 
 class ResidualBlock(nn.Module):
@@ -29,10 +41,13 @@ class ResidualBlock(nn.Module):
 class OFTHead(ActionHead):
     """(B, K, D) query states -> (B, K, action_dim) actions, K = chunk_size."""
 
+    compile_targets = ("forward",)
+
     def __init__(self, input_dim: int, hidden_dim: int, num_blocks: int, chunk_size: int, action_dim: int,
                  wrap: WrapLoss | None = None):
         super().__init__()
         self.n_queries = chunk_size
+        self.query_positions = slice(-chunk_size, None)  # alone; the policy assigns its own slice
         self.wrap = wrap
         self.query_embeddings = nn.Parameter(torch.empty(chunk_size, input_dim))
         self.mlp = nn.Sequential(
@@ -47,9 +62,9 @@ class OFTHead(ActionHead):
         nn.init.trunc_normal_(self.query_embeddings, std=0.02)
 
     def forward(self, z: Tensor) -> Tensor:
-        return self.mlp(z[:, -self.n_queries :].float())
+        return self.mlp(z[:, self.query_positions].float())
 
-    def loss(self, z: Tensor, z_mask: Tensor, targets, extras: dict) -> Tensor:
+    def loss(self, z: Tensor, z_mask: Tensor, targets, inputs: HeadInputs) -> Tensor:
         prediction = self(z)
         loss = per_sample_mean((prediction - targets.actions).abs(), targets.valid)
         if self.wrap is not None and targets.periodic is not None:  # L_total = L_action + L_wrap
@@ -57,5 +72,10 @@ class OFTHead(ActionHead):
             loss = loss + wrap_term(self.wrap, prediction, targets.actions, on_joints)
         return loss
 
-    def sample(self, z: Tensor, z_mask: Tensor, extras: dict, noise: Tensor | None = None) -> Tensor:
+    def sample(self, z: Tensor, z_mask: Tensor, inputs: HeadInputs, noise: Tensor | None = None) -> Tensor:
         return self(z)
+
+
+def build_oft(config, z_dim: int, state_dim: int, num_embodiments: int) -> OFTHead:
+    return OFTHead(z_dim, config.oft_hidden_dim, config.oft_num_blocks, config.chunk_size, config.action_dim,
+                   wrap_loss_from(config))

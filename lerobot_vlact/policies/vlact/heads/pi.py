@@ -9,13 +9,27 @@ shift and a residual gate from the time embedding; gates start at zero). With
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from torch import Tensor, nn
 
-from .base import init_linear
+from .base import HeadInputs, init_linear
 from .checkpointing import run_blocks
-from .flow import FlowHead
+from .flow import FlowHead, flow_args
 from .layers import Attention, TimeEmbedding, feed_forward, zero_init
+from .spec import HeadFields
+
+
+@dataclass
+class PIFields(HeadFields):
+    """pi_width, pi_depth, pi_heads, pi_mlp_dim: the PI action expert (Qwen3-0.6B-sized layers:
+    28 x 1024, 16 heads, MLP 3072)."""
+
+    pi_width: int = 1024
+    pi_depth: int = 28
+    pi_heads: int = 16
+    pi_mlp_dim: int = 3072
 
 
 class AdaRMSNorm(nn.Module):
@@ -71,7 +85,7 @@ class PIHead(FlowHead):
             zero_init(layer.cross_attn.out)
         nn.init.trunc_normal_(self.position, std=0.02)
 
-    def context(self, z: Tensor, z_mask: Tensor, extras: dict) -> dict:
+    def context(self, z: Tensor, z_mask: Tensor, inputs: HeadInputs) -> dict:
         z = z.to(self.action_in.weight.dtype)
         return {"kv": [layer.cross_attn.project_kv(z) for layer in self.layers], "mask": z_mask}
 
@@ -81,3 +95,7 @@ class PIHead(FlowHead):
         recompute = self.gradient_checkpointing and self.training
         x = run_blocks(self.layers, x, cond, context["kv"], context["mask"], recompute)
         return self.action_out(self.final_norm(x))
+
+
+def build_pi(config, z_dim: int, state_dim: int, num_embodiments: int) -> PIHead:
+    return PIHead(z_dim, config.pi_width, config.pi_depth, config.pi_heads, config.pi_mlp_dim, **flow_args(config))

@@ -1,53 +1,58 @@
-"""The head registry: the single list of head names. A new head is one file plus one entry here.
+"""The head registry: the single list of head names. A new head is one file plus one entry here
+(built in) or one entry point (a third-party head: group `lerobot_vlact.heads`, the object a
+`HeadSpec`); see docs/design.md, "Head contract".
 
-A builder takes (config, z_dim, state_dim, num_embodiments): the backbone width, the
-proprioceptive state width (0 without state) and the size of the embodiment table.
+Entry points are read once, when this module is first imported (before `VLActConfig` is
+assembled from every head's field group), so a plugin head's fields are `--policy.*` flags too.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from importlib.metadata import entry_points
 
-from .base import ActionHead
-from .gr00t import GR00THead
-from .oft import OFTHead
-from .pi import PIHead
-from .wrap import WrapLoss
+from .flow import FlowFields
+from .gr00t import GR00TFields, GR00THead, build_gr00t
+from .oft import OFTFields, OFTHead, build_oft
+from .pi import PIFields, PIHead, build_pi
+from .spec import HeadFields, HeadSpec
 
-
-def _wrap(config) -> WrapLoss | None:
-    return WrapLoss(config.wrap_loss_weight, config.wrap_blend, config.wrap_min_t) if config.wrap_loss else None
-
-
-def _flow_args(config) -> dict:
-    return dict(
-        chunk_size=config.chunk_size,
-        action_dim=config.action_dim,
-        noise_draws=config.flow_noise_draws,
-        steps=config.flow_steps,
-        beta_alpha=config.flow_beta_alpha,
-        beta_beta=config.flow_beta_beta,
-        time_scale=config.flow_time_scale,
-        wrap=_wrap(config),
-    )
+ENTRY_POINT_GROUP = "lerobot_vlact.heads"
+BUILT_IN = (
+    HeadSpec("oft", OFTHead, build_oft, (OFTFields,)),
+    HeadSpec("pi", PIHead, build_pi, (PIFields, FlowFields)),
+    HeadSpec("gr00t", GR00THead, build_gr00t, (GR00TFields, FlowFields)),
+)
 
 
-def _oft(config, z_dim: int, state_dim: int, num_embodiments: int) -> ActionHead:
-    return OFTHead(z_dim, config.oft_hidden_dim, config.oft_num_blocks, config.chunk_size, config.action_dim,
-                   _wrap(config))
+def _plugin_specs() -> list[HeadSpec]:
+    """The `HeadSpec` of every installed `lerobot_vlact.heads` entry point, by entry-point name."""
+    specs = []
+    for point in sorted(entry_points(group=ENTRY_POINT_GROUP), key=lambda p: p.name):
+        where = f"entry point {point.name!r} = {point.value!r} of group {ENTRY_POINT_GROUP!r}"
+        try:
+            spec = point.load()
+        except Exception as error:
+            raise ImportError(f"{where}: cannot load it ({type(error).__name__}: {error})") from error
+        if not isinstance(spec, HeadSpec):
+            raise TypeError(f"{where}: expected a HeadSpec, found {type(spec).__name__}")
+        if spec.name != point.name:
+            raise ValueError(f"{where}: expected the spec's name to be the entry point's, found {spec.name!r}")
+        specs.append(spec)
+    return specs
 
 
-def _pi(config, z_dim: int, state_dim: int, num_embodiments: int) -> ActionHead:
-    return PIHead(z_dim, config.pi_width, config.pi_depth, config.pi_heads, config.pi_mlp_dim, **_flow_args(config))
+def _collect(specs: list[HeadSpec]) -> dict[str, HeadSpec]:
+    heads: dict[str, HeadSpec] = {}
+    for spec in specs:
+        if spec.name in heads:
+            raise ValueError(f"head {spec.name!r}: registered twice ({heads[spec.name].head_class.__module__} "
+                             f"and {spec.head_class.__module__})")
+        heads[spec.name] = spec
+    return heads
 
 
-def _gr00t(config, z_dim: int, state_dim: int, num_embodiments: int) -> ActionHead:
-    return GR00THead(
-        z_dim, config.gr00t_width, config.gr00t_depth, config.gr00t_heads,
-        state_dim if config.gr00t_use_state else 0, num_embodiments, **_flow_args(config),
-    )
-
-
-HEAD_BUILDERS: dict[str, Callable[..., ActionHead]] = {"oft": _oft, "pi": _pi, "gr00t": _gr00t}
-HEAD_CLASSES: dict[str, type[ActionHead]] = {"oft": OFTHead, "pi": PIHead, "gr00t": GR00THead}
-HEAD_NAMES = tuple(HEAD_BUILDERS)
+HEADS: dict[str, HeadSpec] = _collect([*BUILT_IN, *_plugin_specs()])
+HEAD_NAMES = tuple(HEADS)
+FLOW_HEADS = tuple(name for name, spec in HEADS.items() if spec.is_flow)  # real-time chunking applies
+# Every head's config field groups, each once, in registry order: VLActConfig derives from them.
+FIELD_GROUPS: tuple[type[HeadFields], ...] = tuple(dict.fromkeys(g for spec in HEADS.values() for g in spec.fields))

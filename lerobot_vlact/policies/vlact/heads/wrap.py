@@ -24,6 +24,11 @@ class WrapLoss:
     min_t: float = 0.2  # flow heads: only where the one-step clean estimate is meaningful
 
 
+def wrap_loss_from(config) -> WrapLoss | None:
+    """The wrap-aware term a head adds, from the policy's shared `wrap_*` fields (None: off)."""
+    return WrapLoss(config.wrap_loss_weight, config.wrap_blend, config.wrap_min_t) if config.wrap_loss else None
+
+
 def wrapped_residual(prediction: Tensor, target: Tensor) -> Tensor:
     return (prediction - target + math.pi) % (2 * math.pi) - math.pi
 
