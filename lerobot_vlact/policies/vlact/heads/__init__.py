@@ -1,11 +1,16 @@
-"""Action heads; the registry (`registry.py`) lists them, `spec.py` is the contract's entry."""
+"""Action heads; the registry (`registry.py`) lists them, `spec.py` is the contract's entry.
+
+The contract's names are bound before the registry is imported: a plugin head's module, loaded
+by the registry, imports them from this package while it is still initialising.
+"""
 
 from .base import ActionHead, HeadInputs
-from .gr00t import GR00THead
+from .spec import HeadFields, HeadSpec
+
+from .gr00t import GR00THead  # after the contract's names (see above)
 from .oft import OFTHead
 from .pi import PIHead
 from .registry import FLOW_HEADS, HEAD_NAMES, HEADS
-from .spec import HeadFields, HeadSpec
 
 __all__ = ["FLOW_HEADS", "HEADS", "HEAD_NAMES", "ActionHead", "GR00THead", "HeadFields", "HeadInputs", "HeadSpec",
            "OFTHead", "PIHead"]
