@@ -88,6 +88,20 @@ def test_a_bad_entry_point_is_named(monkeypatch):
         registry._collect([*registry.BUILT_IN, HEADS["oft"]])
 
 
+def test_a_head_field_that_would_shadow_another_is_refused():
+    from dataclasses import make_dataclass
+
+    shadow = make_dataclass("ShadowFields", [("chunk_size", int, 3)], bases=(HeadFields,))
+    heads = {"shadow": HeadSpec("shadow", OFTHead, lambda *a: None, (shadow,))}
+    with pytest.raises(TypeError, match=r"head 'shadow': field 'chunk_size' of ShadowFields is already a field of VLActConfig"):
+        registry.check_field_names(heads, ["chunk_size", "heads"])
+    twin = make_dataclass("TwinFields", [("oft_hidden_dim", int, 3)], bases=(HeadFields,))
+    heads = {**HEADS, "twin": HeadSpec("twin", OFTHead, lambda *a: None, (twin,))}
+    with pytest.raises(TypeError, match=r"field 'oft_hidden_dim' of TwinFields is already declared by OFTFields"):
+        registry.check_field_names(heads, [])
+    registry.check_field_names(HEADS, ["chunk_size"])  # the built-ins: FlowFields is shared, not repeated
+
+
 def test_two_query_owning_heads_get_their_own_positions():
     heads = torch.nn.ModuleDict({"a": OFTHead(8, 16, 0, 3, 2), "flow": PIHead(8, 8, 1, 2, 8, chunk_size=3, action_dim=2,
                                  noise_draws=1, steps=1, beta_alpha=1.5, beta_beta=1.0, time_scale=0.999),

@@ -18,7 +18,7 @@ from lerobot_vlact.embodiments import LAYOUT_DIM
 
 from .config_errors import cli_visible_errors
 from .embodiment_choice import file_turns_layout_on, settle_embodiment
-from .heads.registry import FIELD_GROUPS, FLOW_HEADS, HEAD_NAMES
+from .heads.registry import FIELD_GROUPS, FLOW_HEADS, HEAD_NAMES, HEADS, check_field_names
 
 DEFAULT_VLM = "Qwen/Qwen3-VL-4B-Instruct"
 DTYPES = ("float32", "bfloat16", "float16")
@@ -366,3 +366,6 @@ class VLActConfig(PreTrainedConfig, *FIELD_GROUPS):
     @property
     def reward_delta_indices(self) -> None:
         return None
+
+
+check_field_names(HEADS, {f.name for f in dataclasses.fields(PreTrainedConfig)} | set(VLActConfig.__annotations__))

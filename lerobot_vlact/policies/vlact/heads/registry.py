@@ -8,6 +8,8 @@ assembled from every head's field group), so a plugin head's fields are `--polic
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Iterable, Mapping
 from importlib.metadata import entry_points
 
 from .flow import FlowFields
@@ -56,3 +58,18 @@ HEAD_NAMES = tuple(HEADS)
 FLOW_HEADS = tuple(name for name, spec in HEADS.items() if spec.is_flow)  # real-time chunking applies
 # Every head's config field groups, each once, in registry order: VLActConfig derives from them.
 FIELD_GROUPS: tuple[type[HeadFields], ...] = tuple(dict.fromkeys(g for spec in HEADS.values() for g in spec.fields))
+
+
+def check_field_names(heads: Mapping[str, HeadSpec], taken: Iterable[str]) -> None:
+    """Each head field is declared by one field group and is none of the policy's other fields
+    (`taken`), which would silently take its place in `VLActConfig`."""
+    taken, owners = set(taken), {}
+    for spec in heads.values():
+        for group in spec.fields:
+            for name in (f.name for f in dataclasses.fields(group)):
+                if name in taken:
+                    raise TypeError(f"head {spec.name!r}: field {name!r} of {group.__name__} is already a field of "
+                                    "VLActConfig; expected a new name (prefix it with the head's name)")
+                if owners.setdefault(name, group) is not group:
+                    raise TypeError(f"head {spec.name!r}: field {name!r} of {group.__name__} is already declared by "
+                                    f"{owners[name].__name__}; expected one group per field")
