@@ -19,6 +19,7 @@ from lerobot_vlact import VLActConfig, VLActPolicy
 from lerobot_vlact.policies.vlact.config_errors import VLActConfigError
 from lerobot_vlact.policies.vlact.heads import FLOW_HEADS, HEAD_NAMES, HEADS, HeadSpec, OFTHead, PIHead
 from lerobot_vlact.policies.vlact.heads import registry
+from lerobot_vlact.policies.vlact.heads.flow import FlowFields
 from lerobot_vlact.policies.vlact.heads.queries import assign_query_positions, query_embeddings
 from lerobot_vlact.policies.vlact.heads.spec import HeadFields
 
@@ -103,9 +104,8 @@ def test_a_head_field_that_would_shadow_another_is_refused():
 
 
 def test_two_query_owning_heads_get_their_own_positions():
-    heads = torch.nn.ModuleDict({"a": OFTHead(8, 16, 0, 3, 2), "flow": PIHead(8, 8, 1, 2, 8, chunk_size=3, action_dim=2,
-                                 noise_draws=1, steps=1, beta_alpha=1.5, beta_beta=1.0, time_scale=0.999),
-                                 "b": OFTHead(8, 16, 0, 2, 2)})
+    flow = PIHead(8, 8, 1, 2, 8, chunk_size=3, action_dim=2, flow=FlowFields())
+    heads = torch.nn.ModuleDict({"a": OFTHead(8, 16, 0, 3, 2), "flow": flow, "b": OFTHead(8, 16, 0, 2, 2)})
     assert assign_query_positions(heads) == 5
     assert heads["a"].query_positions == slice(-5, -2) and heads["b"].query_positions == slice(-2, None)
     z = torch.arange(9.0)[None, :, None].expand(1, 9, 8)  # position i holds the value i

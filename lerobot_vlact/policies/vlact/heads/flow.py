@@ -46,17 +46,8 @@ class FlowFields(HeadFields):
 
 
 def flow_args(config) -> dict:
-    """The `FlowHead` keyword arguments from the policy config (FlowFields, chunk, action width, wrap)."""
-    return dict(
-        chunk_size=config.chunk_size,
-        action_dim=config.action_dim,
-        noise_draws=config.flow_noise_draws,
-        steps=config.flow_steps,
-        beta_alpha=config.flow_beta_alpha,
-        beta_beta=config.flow_beta_beta,
-        time_scale=config.flow_time_scale,
-        wrap=wrap_loss_from(config),
-    )
+    """The `FlowHead` keyword arguments from the policy config (its FlowFields, chunk, action width, wrap)."""
+    return dict(chunk_size=config.chunk_size, action_dim=config.action_dim, flow=config, wrap=wrap_loss_from(config))
 
 
 def repeat_batch(value, times: int):
@@ -76,17 +67,16 @@ class FlowHead(ActionHead):
     is_flow = True
     compile_targets = ("velocity",)
 
-    def __init__(self, chunk_size: int, action_dim: int, noise_draws: int, steps: int,
-                 beta_alpha: float, beta_beta: float, time_scale: float, wrap: WrapLoss | None = None):
+    def __init__(self, chunk_size: int, action_dim: int, flow: FlowFields, wrap: WrapLoss | None = None):
         super().__init__()
         self.wrap = wrap
         self.chunk_size = chunk_size
         self.action_dim = action_dim
-        self.noise_draws = noise_draws
-        self.steps = steps
-        self.time_scale = time_scale
-        self.beta_alpha = beta_alpha
-        self.beta_beta = beta_beta
+        self.noise_draws = flow.flow_noise_draws
+        self.steps = flow.flow_steps
+        self.time_scale = flow.flow_time_scale
+        self.beta_alpha = flow.flow_beta_alpha
+        self.beta_beta = flow.flow_beta_beta
 
     @abstractmethod
     def context(self, z: Tensor, z_mask: Tensor, inputs: HeadInputs) -> dict:
