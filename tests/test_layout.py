@@ -12,6 +12,7 @@ from factories import TINY_HEADS, make_batch, make_config, make_stats
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.embodiments import Embodiment, LayoutTransform, get_embodiment, list_embodiments
 from lerobot_vlact.policies.vlact.action_layout import ActionLayout
+from lerobot_vlact.policies.vlact.heads import HeadInputs
 
 REPO = Path(__file__).resolve().parents[1]
 SO100 = str(REPO / "configs/embodiments/so100_joints.yaml")
@@ -175,7 +176,7 @@ def test_policy_maps_native_actions_into_the_layout_and_back(tiny_vlm):
     obs = pre(make_batch(with_action=False))
     chunk = policy.predict_action_chunk(obs)
     assert chunk.shape == (2, 4, 7)
-    layout_chunk = policy.heads["oft"].sample(*policy._encode(obs), {})
+    layout_chunk = policy.heads["oft"].sample(*policy._encode(obs), HeadInputs())
     by_hand = torch.cat([layout_chunk[..., 12:15] / 0.5, layout_chunk[..., 15:18] / 2.4,
                          layout_chunk[..., 18:19] * 2 - 1], dim=-1)
     torch.testing.assert_close(chunk, by_hand)

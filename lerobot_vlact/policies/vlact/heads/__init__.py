@@ -1,9 +1,16 @@
-"""Action heads; the registry (`registry.py`) lists them."""
+"""Action heads; the registry (`registry.py`) lists them, `spec.py` is the contract's entry.
 
-from .base import ActionHead
-from .gr00t import GR00THead
+The contract's names are bound before the registry is imported: a plugin head's module, loaded
+by the registry, imports them from this package while it is still initialising.
+"""
+
+from .base import ActionHead, HeadInputs
+from .spec import HeadFields, HeadSpec
+
+from .gr00t import GR00THead  # after the contract's names (see above)
 from .oft import OFTHead
 from .pi import PIHead
-from .registry import HEAD_BUILDERS, HEAD_NAMES
+from .registry import FLOW_HEADS, HEAD_NAMES, HEADS
 
-__all__ = ["HEAD_BUILDERS", "HEAD_NAMES", "ActionHead", "GR00THead", "OFTHead", "PIHead"]
+__all__ = ["FLOW_HEADS", "HEADS", "HEAD_NAMES", "ActionHead", "GR00THead", "HeadFields", "HeadInputs", "HeadSpec",
+           "OFTHead", "PIHead"]

@@ -25,6 +25,11 @@ class WrapLoss:
     min_t: float = 0.2  # flow heads: only where the one-step clean estimate is meaningful
 
 
+def wrap_loss_from(config) -> WrapLoss | None:
+    """The wrap-aware term a head adds, from the policy's shared `wrap_*` fields (None: off)."""
+    return WrapLoss(config.wrap_loss_weight, config.wrap_blend, config.wrap_min_t) if config.wrap_loss else None
+
+
 def wrap_term(wrap: WrapLoss, prediction: Tensor, target: Tensor, on_joints: Tensor) -> Tensor:
     """(N,) weight * per-sample mean over `on_joints` (valid periodic elements) of the blended residual."""
     raw = (prediction - target).abs()
