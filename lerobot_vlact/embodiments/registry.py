@@ -11,6 +11,10 @@ Conventions of the built-ins (facts from the public datasets and simulators):
   cleaning rule's limits are physical speeds, so the units are the measured motion.
 - agilex: the paper's bimanual AgileX (RoboTwin 2.0 / InternData-A1 layout): left 6 joints, left
   gripper, right 6 joints, right gripper; joints in radians, grippers 1 open .. 0 closed.
+- aloha: gym-aloha 0.1.5's simulated ViperX pair (`lerobot-eval --env.type=aloha`, robot_type
+  "aloha"): the same 14 dims in the same order (gym_aloha/constants.py ACTIONS), joint targets in
+  radians (tasks/sim.py: "absolute joint position"), grippers normalised 0 closed .. 1 open
+  (constants.py; `normalize_puppet_gripper_position`, 0 = 0.01844 m, 1 = 0.058 m finger opening).
 """
 
 from __future__ import annotations
@@ -30,6 +34,8 @@ BUILTIN = (
                units=LIBERO_OSC_UNITS, aliases=("panda", "libero")),
     Embodiment("agilex", (*range(0, 6), 18, *range(6, 12), 19), ("joint",) * 6 + ("gripper",) + ("joint",) * 6 + ("gripper",),
                gripper_range=(1.0, 0.0), aliases=("aloha_agilex", "aloha-agilex")),
+    Embodiment("aloha", (*range(0, 6), 18, *range(6, 12), 19), ("joint",) * 6 + ("gripper",) + ("joint",) * 6 + ("gripper",),
+               gripper_range=(1.0, 0.0), aliases=("gym_aloha", "aloha_sim")),
 )
 FILE_SUFFIXES = (".yaml", ".yml", ".json")
 
