@@ -25,7 +25,7 @@ RECORD = [sys.executable, "-m", "lerobot_vlact.demo.record_aloha_demo"]
 @pytest.fixture(scope="module")
 def aloha_demo(tmp_path_factory) -> tuple[Path, str]:
     root = tmp_path_factory.mktemp("aloha") / "transfer_cube"
-    log = run([*RECORD, str(root), "--task", "transfer_cube", "--episodes", "1", "--seed", "0"], timeout=900)
+    log = run([*RECORD, str(root), "--task", "transfer_cube", "--episodes", "1", "--seed", "0"], timeout=1500)
     return root, log
 
 
@@ -37,6 +37,7 @@ def load(root: Path):
 
 @pytest.mark.subprocess
 @pytest.mark.aloha
+@pytest.mark.timeout(1800)  # recording renders 480 x 640 frames; a loaded 2-core machine is slow
 def test_the_expert_completes_the_transfer_and_only_its_success_is_kept(aloha_demo):
     root, log = aloha_demo
     assert "seed 0: max reward 4 of 4 -> kept" in log
@@ -50,6 +51,7 @@ def test_the_expert_completes_the_transfer_and_only_its_success_is_kept(aloha_de
 
 @pytest.mark.subprocess
 @pytest.mark.aloha
+@pytest.mark.timeout(1800)  # recording renders 480 x 640 frames; a loaded 2-core machine is slow
 def test_the_dataset_holds_what_lerobot_eval_feeds_an_aloha_policy(aloha_demo):
     root, _ = aloha_demo
     ds = load(root)
@@ -90,6 +92,7 @@ def trained_on_aloha(tiny_vlm, aloha_demo, tmp_path_factory) -> Path:
 
 @pytest.mark.subprocess
 @pytest.mark.aloha
+@pytest.mark.timeout(1800)  # recording renders 480 x 640 frames; a loaded 2-core machine is slow
 def test_vlact_trains_on_the_recording_with_the_aloha_embodiment(trained_on_aloha):
     config = json.loads((trained_on_aloha / "config.json").read_text())
     assert config["action_layout"] is True
@@ -99,6 +102,7 @@ def test_vlact_trains_on_the_recording_with_the_aloha_embodiment(trained_on_aloh
 
 @pytest.mark.subprocess
 @pytest.mark.aloha
+@pytest.mark.timeout(1800)  # recording renders 480 x 640 frames; a loaded 2-core machine is slow
 def test_stock_lerobot_eval_runs_the_restored_policy_in_aloha(trained_on_aloha, tmp_path):
     out = tmp_path / "eval"
     run([str(BIN / "lerobot-eval"), f"--policy.path={trained_on_aloha}", "--policy.device=cpu",

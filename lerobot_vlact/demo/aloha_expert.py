@@ -37,6 +37,7 @@ PEG_LIFT = 0.00715  # metres: the right gripper holds the peg this much higher t
 OPEN, CLOSED = 1.0, 0.0  # gym-aloha's normalised gripper position
 PICK_PITCH, GRASP_Z = -60, -0.015
 LEFT_REACH = np.array([0.02, 0, -0.02])
+FACE_CUBE = True
 
 
 @dataclass(frozen=True)
@@ -88,25 +89,47 @@ def _quat(axis, degrees: float, base=(1.0, 0.0, 0.0, 0.0)) -> np.ndarray:
 SIDE = _quat([1, 0, 0], 90)  # the left gripper turned so that its fingers open up and down
 
 
+def _turn_world(quat, axis, radians: float) -> np.ndarray:
+    """rotation(axis, radians) * quat: `quat` turned about a world axis."""
+    return _quat(axis, np.rad2deg(radians)) if quat is None else _mul(_quat(axis, np.rad2deg(radians)), quat)
+
+
+def _mul(a, b) -> np.ndarray:
+    import mujoco
+
+    out = np.zeros(4)
+    mujoco.mju_mulQuat(out, np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64))
+    return out
+
+
+def facing_yaw(base_xy, target_xy) -> float:
+    """Yaw (radians, in [-pi, pi)) that turns the right gripper's reset heading (-x) toward
+    `target_xy` as seen from the arm's base."""
+    d = np.asarray(target_xy, dtype=np.float64) - np.asarray(base_xy, dtype=np.float64)
+    return float(np.remainder(np.arctan2(d[1], d[0]) - np.pi + np.pi, 2 * np.pi) - np.pi)
+
+
 # A waypoint: (step, xyz (3,), quat (4,), gripper) of a mocap body. Plans start at its reset pose.
 HANDOVER = 230  # step: the right arm holds the cube still at the meeting point from here on
 
 
-def plan_transfer_cube(cube_xyz, left0, right0) -> tuple[list, list]:
+def plan_transfer_cube(cube_xyz, left0, right0, yaw: float = 0.0) -> tuple[list, list]:
     """Right arm grasps the cube from above and carries it to the meeting point; the left arm
-    waits beside it (its approach is planned at HANDOVER, see `plan_handover`)."""
-    pick = _quat([0, 1, 0], PICK_PITCH, right0[3:])
+    waits beside it (its approach is planned at HANDOVER, see `plan_handover`). `yaw` (radians)
+    turns the grasp about the vertical, to face the cube from the arm's base."""
+    carry = _quat([0, 1, 0], PICK_PITCH, right0[3:])
+    pick = _turn_world(carry, [0, 0, 1], yaw)
     right = [(0, right0[:3], right0[3:], CLOSED),
              (90, cube_xyz + [0, 0, 0.08], pick, OPEN),
              (130, cube_xyz + [0, 0, GRASP_Z], pick, OPEN),
              (150, cube_xyz + [0, 0, GRASP_Z], pick, OPEN),
              (180, cube_xyz + [0, 0, GRASP_Z], pick, CLOSED),
-             (210, MEET_CUBE + [0.05, 0, 0], pick, CLOSED),
-             (HANDOVER, MEET_CUBE, pick, CLOSED),
-             (HANDOVER + 80, MEET_CUBE, pick, CLOSED),
-             (HANDOVER + 110, MEET_CUBE, pick, OPEN),
-             (HANDOVER + 150, MEET_CUBE + [0.1, 0, 0], pick, OPEN),
-             (HORIZON, MEET_CUBE + [0.1, 0, 0], pick, OPEN)]
+             (210, MEET_CUBE + [0.05, 0, 0], carry, CLOSED),
+             (HANDOVER, MEET_CUBE, carry, CLOSED),
+             (HANDOVER + 80, MEET_CUBE, carry, CLOSED),
+             (HANDOVER + 110, MEET_CUBE, carry, OPEN),
+             (HANDOVER + 150, MEET_CUBE + [0.1, 0, 0], carry, OPEN),
+             (HORIZON, MEET_CUBE + [0.1, 0, 0], carry, OPEN)]
     left = [(0, left0[:3], left0[3:], CLOSED),
             (100, MEET_CUBE + [-0.1, 0, 0], SIDE, OPEN),
             (HANDOVER, MEET_CUBE + [-0.1, 0, 0], SIDE, OPEN)]
@@ -224,7 +247,8 @@ def joint_trajectory(task: AlohaTask, seed: int, horizon: int = HORIZON) -> tupl
     env.reset()
     left0, right0 = _weld_mocap_poses(env.physics)
     if task.name == "transfer_cube":
-        left, right = plan_transfer_cube(pose[:3], left0, right0)
+        yaw = facing_yaw(env.physics.named.data.xpos["vx300s_right"][:2], pose[:2]) if FACE_CUBE else 0.0
+        left, right = plan_transfer_cube(pose[:3], left0, right0, yaw)
     else:
         left, right = plan_insertion(pose[:3], pose[7:10], left0, right0)
     actions, best = np.zeros((horizon, 14)), 0.0

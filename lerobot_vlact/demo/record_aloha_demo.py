@@ -25,6 +25,7 @@ episodes succeeded (at most 2 N + 5 tries), and the expert's success rate is pri
 from __future__ import annotations
 
 import argparse
+import collections
 import os
 import sys
 import time
@@ -63,7 +64,22 @@ def make_eval_env(task: AlohaTask):
     from lerobot.envs.factory import make_env
 
     cfg = AlohaEnv(task=task.env_task, fps=FPS, episode_length=HORIZON)
-    return next(iter(make_env(cfg, n_envs=1, use_async_envs=False)["aloha"].values()))
+    vec = next(iter(make_env(cfg, n_envs=1, use_async_envs=False)["aloha"].values()))
+    _render_top_only(vec.envs[0].unwrapped._env.task)
+    return vec
+
+
+def _render_top_only(sim_task) -> None:
+    """gym-aloha's joint-space task renders three 480 x 640 cameras a step (``top``, ``angle``,
+    ``vis``) and its env keeps only ``top`` (``AlohaEnv._format_raw_obs``); render that one alone,
+    the same image, in a third of the time. Only the recorder's env instance is changed."""
+    def observe(physics):
+        obs = collections.OrderedDict(qpos=sim_task.get_qpos(physics), qvel=sim_task.get_qvel(physics),
+                                      env_state=sim_task.get_env_state(physics))
+        obs["images"] = {"top": physics.render(height=HEIGHT, width=WIDTH, camera_id="top")}
+        return obs
+
+    sim_task.get_observation = observe
 
 
 def record_episode(ds, vec, task: AlohaTask, seed: int, actions: np.ndarray) -> float:
