@@ -144,26 +144,41 @@ def plan_handover(left: list, cube_xyz) -> list:
                        (HORIZON, grasp + [-0.1, 0, 0], SIDE, CLOSED)]
 
 
+ALIGN = 290  # step: both objects held apart at the meeting point; the peg is aimed from here on
+PEG_GRASP_Z, SOCKET_GRASP_Z = -0.025, -0.015  # metres from the sampled (pre-settling) object pose
+PEG_INTO_SOCKET = 0.085  # metres, peg centre - socket centre along x at the end: the pin is at 0.10
+
+
 def plan_insertion(peg_xyz, socket_xyz, left0, right0) -> tuple[list, list]:
-    """Left arm grasps the socket, right arm the peg, both lift them to the meeting point and
-    push the peg into the socket."""
+    """Left arm grasps the socket, right arm the peg (both from above), both lift them to either
+    side of the meeting point; the peg's approach is planned at ALIGN (`plan_insertion_push`)."""
     pick_left = _quat([0, 1, 0], 60, left0[3:])
     pick_right = _quat([0, 1, 0], -60, right0[3:])
+    socket_grasp, peg_grasp = socket_xyz + [0, 0, SOCKET_GRASP_Z], peg_xyz + [0, 0, PEG_GRASP_Z]
     left = [(0, left0[:3], left0[3:], CLOSED),
             (120, socket_xyz + [0, 0, 0.08], pick_left, OPEN),
-            (170, socket_xyz + [0, 0, -0.03], pick_left, OPEN),
-            (220, socket_xyz + [0, 0, -0.03], pick_left, CLOSED),
-            (285, MEET_PEG + [-0.1, 0, 0], pick_left, CLOSED),
-            (340, MEET_PEG + [-0.05, 0, 0], pick_left, CLOSED),
-            (HORIZON, MEET_PEG + [-0.05, 0, 0], pick_left, CLOSED)]
+            (160, socket_grasp, pick_left, OPEN), (180, socket_grasp, pick_left, OPEN),
+            (210, socket_grasp, pick_left, CLOSED),
+            (270, MEET_PEG + [-0.1, 0, 0], pick_left, CLOSED),
+            (HORIZON, MEET_PEG + [-0.1, 0, 0], pick_left, CLOSED)]
     right = [(0, right0[:3], right0[3:], CLOSED),
              (120, peg_xyz + [0, 0, 0.08], pick_right, OPEN),
-             (170, peg_xyz + [0, 0, -0.03], pick_right, OPEN),
-             (220, peg_xyz + [0, 0, -0.03], pick_right, CLOSED),
-             (285, MEET_PEG + [0.1, 0, PEG_LIFT], pick_right, CLOSED),
-             (340, MEET_PEG + [0.05, 0, PEG_LIFT], pick_right, CLOSED),
-             (HORIZON, MEET_PEG + [0.05, 0, PEG_LIFT], pick_right, CLOSED)]
+             (160, peg_grasp, pick_right, OPEN), (180, peg_grasp, pick_right, OPEN),
+             (210, peg_grasp, pick_right, CLOSED),
+             (270, MEET_PEG + [0.1, 0, PEG_LIFT], pick_right, CLOSED),
+             (ALIGN, MEET_PEG + [0.1, 0, PEG_LIFT], pick_right, CLOSED)]
     return left, right
+
+
+def plan_insertion_push(right: list, t: int, peg_xyz, socket_xyz, final: bool) -> list:
+    """The right arm's plan from step t, moving the mocap by the peg's offset from where it should
+    be: in line with the socket 0.05 m out (not `final`), or pushed in (`final`)."""
+    here = at_step(right, t)
+    goal = np.asarray(socket_xyz) + [PEG_INTO_SOCKET if final else PEG_INTO_SOCKET + 0.05, 0, 0]
+    target = here[:3] + goal - np.asarray(peg_xyz)
+    kept = [w for w in right if w[0] < t]
+    return kept + [(t, here[:3], here[3:7], CLOSED), (t + 30 if not final else t + 50, target, here[3:7], CLOSED),
+                   (HORIZON, target, here[3:7], CLOSED)]
 
 
 def at_step(plan: list, t: int) -> np.ndarray:
@@ -255,6 +270,9 @@ def joint_trajectory(task: AlohaTask, seed: int, horizon: int = HORIZON) -> tupl
     for t in range(horizon):
         if task.name == "transfer_cube" and t == HANDOVER:
             left = plan_handover(left, env.physics.named.data.qpos[task.object_joints[0]][:3])
+        if task.name == "insertion" and t in (ALIGN, ALIGN + 40):
+            xyz = [env.physics.named.data.xpos[body].copy() for body in ("peg", "socket")]
+            right = plan_insertion_push(right, t, xyz[0], xyz[1], final=t > ALIGN)
         step = env.step(np.concatenate([at_step(left, t), at_step(right, t)]))
         best = max(best, float(step.reward))
         actions[t] = step.observation["qpos"]
