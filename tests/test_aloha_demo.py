@@ -43,7 +43,7 @@ def test_the_expert_completes_the_transfer_and_only_its_success_is_kept(aloha_de
     assert "seed 0: max reward 4 of 4 -> kept" in log
     ds = load(root)
     assert ds.meta.total_episodes == 1
-    rewards = np.array([float(ds.hf_dataset[i]["next.reward"][0]) for i in range(len(ds))])
+    rewards = np.array([float(torch.as_tensor(r).reshape(-1)[0]) for r in ds.hf_dataset["next.reward"]])
     assert rewards.max() == 4.0  # the task's max reward: cube held by the left gripper, off the table
     assert rewards[-1] == 4.0  # the env terminates at success, so the episode ends there
     assert 150 < len(ds) < 400  # the handover happens around step 300 of the 400-step plan
@@ -57,7 +57,7 @@ def test_the_dataset_holds_what_lerobot_eval_feeds_an_aloha_policy(aloha_demo):
     ds = load(root)
     assert ds.meta.fps == 50 and ds.meta.robot_type == "aloha"
     assert ds.meta.video_keys == ["observation.images.top"]
-    assert ds.meta.features["observation.images.top"]["shape"] == [480, 640, 3]
+    assert tuple(ds.meta.features["observation.images.top"]["shape"]) == (480, 640, 3)
     assert ds.meta.features["observation.state"]["names"][6] == "left_gripper"
     frame = ds[0]
     assert frame["observation.images.top"].shape == (3, 480, 640)

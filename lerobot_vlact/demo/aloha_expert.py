@@ -7,7 +7,10 @@ here on gym-aloha 0.1.5's own task classes:
    ``bimanual_viperx_end_effector_*.xml``) the object starts at the pose gym-aloha's joint-space
    env samples for the same seed (``gym_aloha.utils.sample_box_pose`` / ``sample_insertion_pose``,
    as ``gym_aloha.env.AlohaEnv.reset(seed)`` does). Each gripper's mocap body follows a piecewise
-   linear waypoint plan made from that pose; the arm's joints follow the mocap weld.
+   linear waypoint plan; the arm follows its mocap through a weld. Most waypoints come from the
+   initial pose; two are planned from the simulator during the episode: the left gripper's
+   handover target from where the right arm holds the cube (step ``HANDOVER``), and the peg's push
+   from the measured peg and socket positions (steps ``ALIGN``, ``ALIGN + 40``).
 2. After every control step (``DT`` = 0.02 s, 50 Hz) the 14 joint values are read: left 6 joints
    (radians), left gripper, right 6 joints, right gripper. Each gripper value is the *commanded*
    normalised finger position (0 closed, 1 open; ``normalize_puppet_gripper_position`` of the
@@ -15,10 +18,10 @@ here on gym-aloha 0.1.5's own task classes:
 3. That (T, 14) trajectory is the joint-space action sequence: ``gym_aloha.tasks.sim`` takes the
    same 14 values as position targets (``BimanualViperXTask.before_step``).
 
-``joint_trajectory(task, seed)`` runs step 1-2 without rendering (a few seconds); the recorder
-replays it in LeRobot's ALOHA env. ``replay_succeeds(task, seed, traj)`` replays it in the
-joint-space task without rendering, to measure the expert (``python -m
-lerobot_vlact.demo.aloha_expert --episodes 10``).
+``joint_trajectory(task, seed)`` runs steps 1-2 without rendering (a few seconds);
+``replay_max_reward`` replays the result in the joint-space task without rendering. Measure the
+expert with ``python -m lerobot_vlact.demo.aloha_expert --task transfer_cube --episodes 20``
+(2026-12-17, seeds 0-19: transfer_cube 16/20 joint replays reach reward 4, insertion 0/10).
 """
 
 from __future__ import annotations
@@ -35,9 +38,9 @@ MEET_CUBE = np.array([0.0, 0.5, 0.25])  # metres, world frame: where the cube ch
 MEET_PEG = np.array([0.0, 0.5, 0.15])  # where peg and socket meet
 PEG_LIFT = 0.00715  # metres: the right gripper holds the peg this much higher than the socket
 OPEN, CLOSED = 1.0, 0.0  # gym-aloha's normalised gripper position
-PICK_PITCH, GRASP_Z = -60, -0.015
-LEFT_REACH = np.array([0.02, 0, -0.02])
-FACE_CUBE = True
+PICK_PITCH = -60  # degrees: the right gripper's grasp tilt from its reset pose, about its y axis
+GRASP_Z = -0.015  # metres: the cube grasp's mocap height from the sampled (pre-settling) cube pose
+LEFT_REACH = np.array([0.02, 0, -0.02])  # metres: left mocap target from the held cube's centre
 
 
 @dataclass(frozen=True)
@@ -91,7 +94,7 @@ SIDE = _quat([1, 0, 0], 90)  # the left gripper turned so that its fingers open 
 
 def _turn_world(quat, axis, radians: float) -> np.ndarray:
     """rotation(axis, radians) * quat: `quat` turned about a world axis."""
-    return _quat(axis, np.rad2deg(radians)) if quat is None else _mul(_quat(axis, np.rad2deg(radians)), quat)
+    return _mul(_quat(axis, np.rad2deg(radians)), quat)
 
 
 def _mul(a, b) -> np.ndarray:
@@ -106,7 +109,7 @@ def facing_yaw(base_xy, target_xy) -> float:
     """Yaw (radians, in [-pi, pi)) that turns the right gripper's reset heading (-x) toward
     `target_xy` as seen from the arm's base."""
     d = np.asarray(target_xy, dtype=np.float64) - np.asarray(base_xy, dtype=np.float64)
-    return float(np.remainder(np.arctan2(d[1], d[0]) - np.pi + np.pi, 2 * np.pi) - np.pi)
+    return float(np.remainder(np.arctan2(d[1], d[0]), 2 * np.pi) - np.pi)  # wrap(heading - pi)
 
 
 # A waypoint: (step, xyz (3,), quat (4,), gripper) of a mocap body. Plans start at its reset pose.
@@ -262,7 +265,7 @@ def joint_trajectory(task: AlohaTask, seed: int, horizon: int = HORIZON) -> tupl
     env.reset()
     left0, right0 = _weld_mocap_poses(env.physics)
     if task.name == "transfer_cube":
-        yaw = facing_yaw(env.physics.named.data.xpos["vx300s_right"][:2], pose[:2]) if FACE_CUBE else 0.0
+        yaw = facing_yaw(env.physics.named.data.xpos["vx300s_right"][:2], pose[:2])
         left, right = plan_transfer_cube(pose[:3], left0, right0, yaw)
     else:
         left, right = plan_insertion(pose[:3], pose[7:10], left0, right0)
