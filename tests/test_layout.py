@@ -85,7 +85,7 @@ def test_builtin_slots_follow_the_paper():
 
 
 def test_embodiment_errors(tmp_path):
-    with pytest.raises(ValueError, match=r"--policy.embodiment: unknown embodiment 'ur5'; expected one of \['franka', 'franka_libero', 'agilex'\]"):
+    with pytest.raises(ValueError, match=r"--policy.embodiment: unknown embodiment 'ur5'; expected one of \['franka', 'franka_libero', 'agilex', 'aloha'\]"):
         get_embodiment("ur5")
     with pytest.raises(ValueError, match=r"slots overlap, \[18\] used more than once"):
         Embodiment("x", slots=(12, 18, 18), kinds=("eef", "gripper", "gripper"))
