@@ -8,7 +8,6 @@ every step); the tiny policy trains 2 steps on it and is evaluated for 10 env st
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,9 +16,7 @@ import torch
 
 from factories import BIN, run
 
-# `python -m` runs the same main() as the console script vlact-record-aloha-demo (pyproject), and
-# works before the plugin is reinstalled with the new entry point.
-RECORD = [sys.executable, "-m", "lerobot_vlact.demo.record_aloha_demo"]
+RECORD = [str(BIN / "vlact-record-aloha-demo")]  # the console script, as a user runs it
 
 
 @pytest.fixture(scope="module")
