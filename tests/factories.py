@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -73,6 +74,34 @@ def adamw(policy, lr: float) -> torch.optim.AdamW:
 BIN = Path(sys.executable).parent
 SIZE = 64  # camera height/width of the recorded LIBERO demo and of the eval env
 ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+
+
+def train_command(vlm: str, data, out, *extra: str, repo_id: str = "local/libero_demo", steps: int = 2,
+                  batch_size: int = 2, hidden: int = 64, image: int = 32, log_freq: int = 1,
+                  push_to: str | None = None) -> list[str]:
+    """Stock lerobot-train of a tiny VLAct (float32 on CPU, chunk 4, OFT width `hidden`, images `image` square) on
+    the dataset `repo_id` at `data`, `steps` steps saving once at the end; pushed to `push_to` if given, else not
+    pushed. `extra` flags come last."""
+    hub = ["--policy.push_to_hub=true", f"--policy.repo_id={push_to}"] if push_to else ["--policy.push_to_hub=false"]
+    return [str(BIN / "lerobot-train"), "--policy.type=vlact", f"--policy.vlm_name_or_path={vlm}",
+            "--policy.dtype=float32", "--policy.device=cpu", *hub, "--policy.chunk_size=4", "--policy.n_action_steps=4",
+            f"--policy.oft_hidden_dim={hidden}", f"--policy.image_size=[{image},{image}]", f"--dataset.repo_id={repo_id}",
+            f"--dataset.root={data}", f"--output_dir={out}", f"--steps={steps}", f"--batch_size={batch_size}",
+            "--num_workers=0", f"--save_freq={steps}", f"--log_freq={log_freq}", "--wandb.enable=false", *extra]
+
+
+def libero_eval_command(model_dir, out, *extra: str, episodes: int = 1, length: int = 8) -> list[str]:
+    """Stock lerobot-eval of the checkpoint `model_dir` on CPU: `episodes` episodes of LIBERO-Object task 0, each
+    at most `length` steps, cameras SIZE x SIZE, its eval_info.json in `out`. `extra` flags come first."""
+    return [str(BIN / "lerobot-eval"), f"--policy.path={model_dir}", "--policy.device=cpu", *extra,
+            "--env.type=libero", "--env.task=libero_object", "--env.task_ids=[0]",
+            f"--env.observation_height={SIZE}", f"--env.observation_width={SIZE}", f"--env.episode_length={length}",
+            f"--eval.n_episodes={episodes}", "--eval.batch_size=1", f"--output_dir={out}"]
+
+
+def acting_heads(output: str) -> list[str]:
+    """The heads a policy acted with, in order, as its log line names them (modeling_vlact.py, once per policy)."""
+    return re.findall(r"VLAct acts with its '(\w+)' head", output)
 
 
 def run(cmd: list[str], timeout: int = 600, cwd: Path | None = None) -> str:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from factories import BIN, ENV, make_batch, make_config, run
+from factories import ENV, make_batch, make_config, run, train_command
 from safetensors.torch import load_file
 from transformers import AutoTokenizer
 
@@ -51,11 +51,7 @@ def trained(tiny_vlm, libero_demo, tmp_path_factory) -> dict:
     """A lerobot-train run from `my_backbone/`, a folder named relative to the run's working directory."""
     work = tmp_path_factory.mktemp("work")
     shutil.copytree(tiny_vlm, work / "my_backbone")
-    run([str(BIN / "lerobot-train"), "--policy.type=vlact", "--policy.vlm_name_or_path=my_backbone",
-         "--policy.dtype=float32", "--policy.device=cpu", "--policy.push_to_hub=false", "--policy.chunk_size=4",
-         "--policy.n_action_steps=4", "--policy.oft_hidden_dim=64", "--policy.image_size=[64,64]",
-         "--dataset.repo_id=local/libero_demo", f"--dataset.root={libero_demo}", "--output_dir=run", "--steps=1",
-         "--batch_size=2", "--num_workers=0", "--save_freq=1", "--wandb.enable=false"], cwd=work)
+    run(train_command("my_backbone", libero_demo, "run", steps=1, image=64), cwd=work)
     checkpoint = work / "run" / "checkpoints" / "last" / "pretrained_model"
     cwd = os.getcwd()
     os.chdir(work)  # where the run's relative backbone path still resolves: the reference

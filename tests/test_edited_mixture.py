@@ -16,7 +16,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from lerobot_vlact.testing.datasets_like import agilex_like, libero_like
-from factories import BIN, ENV, TINY_HEAD_FLAGS, run
+from factories import BIN, ENV, TINY_HEAD_FLAGS, run, train_command
 
 from lerobot_vlact.data.mixture.cli import build_mixture
 from lerobot_vlact.data.mixture.format import (
@@ -71,12 +71,7 @@ def read(root: Path) -> dict | None:
 
 
 def train(tiny_vlm: str, repo_id: str, root: Path, out: Path) -> None:
-    log = run([str(BIN / "lerobot-train"), "--policy.type=vlact", f"--policy.vlm_name_or_path={tiny_vlm}",
-               "--policy.dtype=float32", "--policy.device=cpu", "--policy.push_to_hub=false",
-               "--policy.chunk_size=4", "--policy.n_action_steps=4", "--policy.oft_hidden_dim=64",
-               "--policy.image_size=[32,32]", *TINY_HEAD_FLAGS, f"--dataset.repo_id={repo_id}",
-               f"--dataset.root={root}", f"--output_dir={out}", "--steps=2", "--batch_size=4", "--num_workers=0",
-               "--save_freq=2", "--log_freq=1", "--wandb.enable=false"])
+    log = run(train_command(tiny_vlm, root, out, *TINY_HEAD_FLAGS, repo_id=repo_id, batch_size=4))
     last = log.split("step:2")[-1].split("\n")[0]
     assert "loss" in last and "nan" not in last, last
 

@@ -7,7 +7,7 @@ from types import SimpleNamespace
 
 import httpx
 import pytest
-from factories import BIN, ENV, TINY_HEAD_FLAGS, grant_hub_access, make_config, make_stats
+from factories import ENV, TINY_HEAD_FLAGS, grant_hub_access, make_config, make_stats, train_command
 from huggingface_hub import HfApi
 from huggingface_hub.errors import HfHubHTTPError
 
@@ -100,14 +100,8 @@ def test_lerobot_train_refuses_before_the_first_step(tiny_vlm, libero_demo, tmp_
     import subprocess
 
     out = tmp_path / "run"
-    result = subprocess.run([
-        str(BIN / "lerobot-train"), "--policy.type=vlact", f"--policy.vlm_name_or_path={tiny_vlm}",
-        "--policy.dtype=float32", "--policy.device=cpu", "--policy.chunk_size=4", "--policy.n_action_steps=4",
-        "--policy.oft_hidden_dim=64", "--policy.image_size=[64,64]", *TINY_HEAD_FLAGS,
-        "--policy.push_to_hub=true", "--policy.repo_id=me/test",
-        "--dataset.repo_id=local/libero_demo", f"--dataset.root={libero_demo}", f"--output_dir={out}",
-        "--steps=2", "--batch_size=2", "--num_workers=0", "--save_freq=2", "--log_freq=1", "--wandb.enable=false",
-    ], env=ENV, capture_output=True, text=True, timeout=600)
+    result = subprocess.run(train_command(tiny_vlm, libero_demo, out, *TINY_HEAD_FLAGS, image=64, push_to="me/test"),
+                            env=ENV, capture_output=True, text=True, timeout=600)
     log = result.stdout + result.stderr
     assert result.returncode != 0, log[-3000:]
     assert "--policy.push_to_hub=true (--policy.repo_id=me/test): the Hub cannot be reached, HF_HUB_OFFLINE is set" in log

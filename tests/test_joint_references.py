@@ -15,7 +15,7 @@ from types import SimpleNamespace
 import pytest
 import torch
 from lerobot_vlact.testing.datasets_like import DEGREE_ARM_JOINTS, degree_arm_like
-from factories import BIN, TINY_HEAD_FLAGS, make_config, run
+from factories import TINY_HEAD_FLAGS, make_config, run, train_command
 from lerobot.configs.types import FeatureType, PolicyFeature
 
 from lerobot_vlact import VLActConfig, VLActPolicy, make_vlact_pre_post_processors
@@ -156,13 +156,9 @@ def test_an_arm_trained_past_180_degrees_is_commanded_past_180(tiny_vlm, tmp_pat
 
     data = degree_arm_like(tmp_path / "arm")
     out = tmp_path / "run"
-    run([str(BIN / "lerobot-train"), "--policy.type=vlact", f"--policy.vlm_name_or_path={tiny_vlm}",
-         "--policy.dtype=float32", "--policy.device=cpu", "--policy.push_to_hub=false", "--policy.chunk_size=4",
-         "--policy.n_action_steps=4", "--policy.oft_hidden_dim=64", "--policy.image_size=[32,32]",
-         "--policy.action_layout=true", f"--policy.embodiment={arm_file(tmp_path)}", *TINY_HEAD_FLAGS,
-         "--policy.optimizer_lr=3e-3", "--policy.scheduler_warmup_steps=1", "--policy.scheduler_decay_steps=100",
-         "--dataset.repo_id=local/arm", f"--dataset.root={data}", f"--output_dir={out}", "--steps=30",
-         "--batch_size=4", "--num_workers=0", "--save_freq=30", "--log_freq=10", "--wandb.enable=false"])
+    run(train_command(tiny_vlm, data, out, "--policy.action_layout=true", f"--policy.embodiment={arm_file(tmp_path)}",
+                      *TINY_HEAD_FLAGS, "--policy.optimizer_lr=3e-3", "--policy.scheduler_warmup_steps=1",
+                      "--policy.scheduler_decay_steps=100", repo_id="local/arm", steps=30, batch_size=4, log_freq=10))
     model_dir = out / "checkpoints" / "last" / "pretrained_model"
     saved = json.loads((model_dir / "config.json").read_text())
     assert saved["action_range_centre"] == pytest.approx([180.0, 10.0, -20.0, 30.0, -40.0, 50.0])

@@ -174,13 +174,9 @@ def test_inactive_slots_and_cleaned_steps_give_zero_loss_and_zero_gradient(tiny_
 @pytest.mark.libero
 def test_lerobot_sample_weighting_trains_vlact(tiny_vlm, libero_demo, tmp_path):
     """Stock lerobot-train with --sample_weighting calls forward(batch, reduction="none")."""
-    from factories import BIN, run
+    from factories import run, train_command
 
-    log = run([str(BIN / "lerobot-train"), "--policy.type=vlact", f"--policy.vlm_name_or_path={tiny_vlm}",
-               "--policy.dtype=float32", "--policy.device=cpu", "--policy.push_to_hub=false", "--policy.chunk_size=4",
-               "--policy.n_action_steps=4", "--policy.oft_hidden_dim=32", "--policy.image_size=[32,32]",
-               "--sample_weighting.type=uniform", "--dataset.repo_id=local/libero_demo",
-               f"--dataset.root={libero_demo}", f"--output_dir={tmp_path / 'run'}", "--steps=3", "--batch_size=2",
-               "--num_workers=0", "--save_freq=3", "--log_freq=1", "--wandb.enable=false"])
+    log = run(train_command(tiny_vlm, libero_demo, tmp_path / "run", "--sample_weighting.type=uniform", steps=3,
+                            hidden=32))
     steps = [line for line in log.splitlines() if " loss:" in line and "loss_oft:" in line]
     assert len(steps) == 3 and "sample_weight_" in log

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from lerobot_vlact.testing.datasets_like import agilex_like, droid_like, libero_like
-from factories import BIN, TINY_HEAD_FLAGS, run
+from factories import BIN, TINY_HEAD_FLAGS, run, train_command
 
 from lerobot_vlact.data.mixture import finish as mixture_finish
 from lerobot_vlact.data.mixture.cli import build_mixture, partial_folder
@@ -137,13 +137,9 @@ def test_a_droid_shaped_video_source_with_three_cameras_builds(tmp_path):
 def test_stock_lerobot_train_pretrains_on_the_mixture_with_three_heads(mixture, tiny_vlm, tmp_path):
     root, _ = mixture
     out = tmp_path / "pretrain"
-    log = run([str(BIN / "lerobot-train"), "--policy.type=vlact", f"--policy.vlm_name_or_path={tiny_vlm}",
-               "--policy.dtype=float32", "--policy.device=cpu", "--policy.push_to_hub=false",
-               "--policy.chunk_size=4", "--policy.n_action_steps=4", "--policy.oft_hidden_dim=64",
-               "--policy.image_size=[32,32]", "--policy.heads=[oft,pi,gr00t]", *TINY_HEAD_FLAGS,
-               "--policy.embodiment_loss_weights={franka_libero: 8.0, agilex: 1.0}",
-               "--dataset.repo_id=local/mixture", f"--dataset.root={root}", f"--output_dir={out}", "--steps=3",
-               "--batch_size=4", "--num_workers=0", "--save_freq=3", "--log_freq=1", "--wandb.enable=false"])
+    log = run(train_command(tiny_vlm, root, out, "--policy.heads=[oft,pi,gr00t]", *TINY_HEAD_FLAGS,
+                            "--policy.embodiment_loss_weights={franka_libero: 8.0, agilex: 1.0}",
+                            repo_id="local/mixture", steps=3, batch_size=4))
     for name in ("loss_oft", "loss_pi", "loss_gr00t"):
         assert f"{name}:" in log, name
     assert "nan" not in log.split("step:3")[-1].split("\n")[0]

@@ -21,7 +21,7 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 from lerobot_vlact.testing.datasets_like import agilex_like, libero_like
-from factories import BIN, ENV, TINY_HEAD_FLAGS, run
+from factories import BIN, ENV, TINY_HEAD_FLAGS, run, train_command
 
 from lerobot_vlact.data.mixture import shard as mixture_shard
 from lerobot_vlact.data.mixture.cli import build_mixture, partial_folder
@@ -124,13 +124,8 @@ def test_the_mixture_keeps_nan_on_unsupervised_slots_through_lerobots_aggregatio
 def test_stock_lerobot_train_trains_on_the_two_worker_mixture_with_three_heads(built, tiny_vlm, tmp_path):
     _, two, _ = built
     out = tmp_path / "pretrain"
-    log = run([str(BIN / "lerobot-train"), "--policy.type=vlact", f"--policy.vlm_name_or_path={tiny_vlm}",
-               "--policy.dtype=float32", "--policy.device=cpu", "--policy.push_to_hub=false",
-               "--policy.chunk_size=4", "--policy.n_action_steps=4", "--policy.oft_hidden_dim=64",
-               "--policy.image_size=[32,32]", "--policy.heads=[oft,pi,gr00t]", *TINY_HEAD_FLAGS,
-               "--dataset.repo_id=local/mixture",
-               f"--dataset.root={two}", f"--output_dir={out}", "--steps=2", "--batch_size=4", "--num_workers=0",
-               "--save_freq=2", "--log_freq=1", "--wandb.enable=false"])
+    log = run(train_command(tiny_vlm, two, out, "--policy.heads=[oft,pi,gr00t]", *TINY_HEAD_FLAGS,
+                            repo_id="local/mixture", batch_size=4))
     last = log.split("step:2")[-1].split("\n")[0]
     assert all(f"{name}:" in last for name in ("loss_oft", "loss_pi", "loss_gr00t")) and "nan" not in last
 

@@ -9,7 +9,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 from lerobot_vlact.testing.datasets_like import libero_actions, write_dataset
-from factories import BIN, ENV, TINY_HEADS, make_batch, make_config, make_stats, run
+from factories import BIN, ENV, TINY_HEADS, make_batch, make_config, make_stats, run, train_command
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 
@@ -26,11 +26,7 @@ def nan_dataset(tmp_path_factory):
 
 
 def train(tiny_vlm, data, out, *extra):
-    return [str(BIN / "lerobot-train"), "--policy.type=vlact", f"--policy.vlm_name_or_path={tiny_vlm}",
-            "--policy.dtype=float32", "--policy.device=cpu", "--policy.push_to_hub=false", "--policy.chunk_size=4",
-            "--policy.n_action_steps=4", "--policy.oft_hidden_dim=32", "--policy.image_size=[32,32]",
-            "--dataset.repo_id=local/libero_nan", f"--dataset.root={data}", f"--output_dir={out}", "--steps=2",
-            "--batch_size=4", "--num_workers=0", "--save_freq=2", "--log_freq=1", "--wandb.enable=false", *extra]
+    return train_command(tiny_vlm, data, out, *extra, repo_id="local/libero_nan", batch_size=4, hidden=32)
 
 
 @pytest.mark.subprocess
