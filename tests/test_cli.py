@@ -15,20 +15,12 @@ from safetensors.torch import load_file
 
 from lerobot_vlact import VLActPolicy
 
-from factories import BIN, SIZE, TINY_HEAD_FLAGS, run
+from factories import BIN, TINY_HEAD_FLAGS, acting_heads, libero_eval_command, run, train_command
 
 
 def train_args(vlm: str, data: Path, out: Path, steps: int) -> list[str]:
-    return [
-        str(BIN / "lerobot-train"),
-        "--policy.type=vlact", f"--policy.vlm_name_or_path={vlm}", "--policy.dtype=float32",
-        "--policy.device=cpu", "--policy.push_to_hub=false", "--policy.chunk_size=4",
-        "--policy.n_action_steps=4", "--policy.oft_hidden_dim=64", "--policy.image_size=[64,64]",
-        "--policy.scheduler_warmup_steps=1", "--policy.scheduler_decay_steps=10",
-        "--dataset.repo_id=local/libero_demo", f"--dataset.root={data}",
-        f"--output_dir={out}", f"--steps={steps}", "--batch_size=2", "--num_workers=0",
-        f"--save_freq={steps}", "--log_freq=1", "--wandb.enable=false",
-    ]
+    return train_command(vlm, data, out, "--policy.scheduler_warmup_steps=1", "--policy.scheduler_decay_steps=10",
+                         steps=steps, image=64)
 
 
 @pytest.fixture(scope="module")
@@ -100,20 +92,17 @@ def test_fine_tune_from_policy_path(trained, libero_demo, tmp_path):
     assert changed, "fine-tuning changed no weight"
 
 
-def eval_one_libero_episode(model_dir: Path, out: Path, *extra: str) -> dict:
-    """Stock lerobot-eval, one short episode of LIBERO-Object task 0; its eval_info.json."""
-    run([str(BIN / "lerobot-eval"), f"--policy.path={model_dir}", "--policy.device=cpu", *extra,
-         "--env.type=libero", "--env.task=libero_object", "--env.task_ids=[0]",
-         f"--env.observation_height={SIZE}", f"--env.observation_width={SIZE}", "--env.episode_length=8",
-         "--eval.n_episodes=1", "--eval.batch_size=1", f"--output_dir={out}"])
-    return json.loads((out / "eval_info.json").read_text())
+def eval_one_libero_episode(model_dir: Path, out: Path, *extra: str) -> tuple[dict, list[str]]:
+    """Stock lerobot-eval, one short episode of LIBERO-Object task 0; its eval_info.json and the heads it acted with."""
+    output = run(libero_eval_command(model_dir, out, *extra))
+    return json.loads((out / "eval_info.json").read_text()), acting_heads(output)
 
 
 @pytest.mark.subprocess
 @pytest.mark.libero
 def test_eval_in_libero(trained, tmp_path):
-    info = eval_one_libero_episode(trained / "checkpoints" / "last" / "pretrained_model", tmp_path / "eval")
-    assert info["overall"]["n_episodes"] == 1
+    info, heads = eval_one_libero_episode(trained / "checkpoints" / "last" / "pretrained_model", tmp_path / "eval")
+    assert info["overall"]["n_episodes"] == 1 and heads == ["oft"]
 
 
 @pytest.fixture(scope="module")
@@ -130,8 +119,8 @@ def trained_three_heads(tiny_vlm, libero_demo, tmp_path_factory) -> Path:
 @pytest.mark.libero
 @pytest.mark.parametrize("head", ["oft", "pi", "gr00t"])
 def test_eval_three_heads_with_each_inference_head(trained_three_heads, tmp_path, head):
-    info = eval_one_libero_episode(trained_three_heads, tmp_path / "eval", f"--policy.inference_head={head}")
-    assert info["overall"]["n_episodes"] == 1
+    info, heads = eval_one_libero_episode(trained_three_heads, tmp_path / "eval", f"--policy.inference_head={head}")
+    assert info["overall"]["n_episodes"] == 1 and heads == [head]  # the named head acted, and only it
 
 
 @pytest.mark.subprocess
@@ -156,7 +145,8 @@ def test_layout_fine_tune_and_eval_emit_native_actions(tiny_vlm, libero_demo, tm
     out = tmp_path / "layout"
     run(train_args(tiny_vlm, libero_demo, out, steps=2) + ["--policy.action_layout=true", "--policy.embodiment=franka"])
     model_dir = out / "checkpoints" / "last" / "pretrained_model"
-    assert eval_one_libero_episode(model_dir, tmp_path / "eval")["overall"]["n_episodes"] == 1
+    info, heads = eval_one_libero_episode(model_dir, tmp_path / "eval")
+    assert info["overall"]["n_episodes"] == 1 and heads == ["oft"]
     policy = VLActPolicy.from_pretrained(model_dir)
     assert policy.heads["oft"].mlp[-1].out_features == 20  # predicts the layout; the env got 7 dims
 

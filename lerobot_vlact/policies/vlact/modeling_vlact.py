@@ -77,6 +77,7 @@ class VLActPolicy(PreTrainedPolicy):
         self.n_queries = max(head.n_queries for head in self.heads.values())
         self._caption_stream: CaptionStream | None = None
         self._training_steps = 0
+        self._acting_head_said = False
         enable_head_checkpointing(self.heads, config.gradient_checkpointing)
         self.init_rtc_processor()
         if config.compile_model:
@@ -251,7 +252,11 @@ class VLActPolicy(PreTrainedPolicy):
         """
         camera = self._cameras(batch)[0]
         device, batch_size = camera.device, camera.shape[0]
-        head = self.heads[self.config.active_inference_head]
+        name = self.config.active_inference_head
+        head = self.heads[name]
+        if not self._acting_head_said:  # once per policy, at its first chunk (tests read it from lerobot-eval)
+            logger.info("VLAct acts with its '%s' head (--policy.inference_head)", name)
+            self._acting_head_said = True
         guidance = None
         if prev_chunk_left_over is not None:
             guidance = prefix_guidance(self.config, self.rtc_processor, prev_chunk_left_over.to(device),
