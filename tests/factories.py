@@ -112,6 +112,28 @@ def run(cmd: list[str], timeout: int = 600, cwd: Path | None = None) -> str:
     return output
 
 
+def stop_build_at(spec: Path, rank: int, episodes: int, sig: int, pause: Path, timeout: float = 300) -> tuple[bool, int]:
+    """vlact-build-mixture on `spec`, sent `sig` (to its process group, as Ctrl-C at a terminal) exactly when the
+    writer of shard `rank` has saved `episodes` episodes: the shard writer's test hook (VLACT_TEST_PAUSE_SHARD,
+    data/mixture/shard.py) writes `pause` there and waits. Whether the build got there, and its exit code."""
+    import signal
+    import time
+
+    from lerobot_vlact.data.mixture.shard import PAUSE_HOOK
+
+    pause.unlink(missing_ok=True)
+    # SIGINT acts as at a terminal, even where the tests run in the background (whose children ignore it)
+    process = subprocess.Popen([str(BIN / "vlact-build-mixture"), str(spec)], env={**ENV, PAUSE_HOOK: f"{rank}:{episodes}:{pause}"},
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.time() + timeout
+    while not pause.exists() and process.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    if process.poll() is None:
+        os.killpg(process.pid, sig)
+    return pause.exists(), process.wait(timeout=timeout)
+
+
 def folder_digest(folder: Path) -> dict[str, str]:
     """sha256 of every file under `folder` by relative path (and '' for empty folders): bit-identity."""
     import hashlib

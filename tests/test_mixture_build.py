@@ -8,11 +8,9 @@ differ in cameras, image sizes, fps and action dims. One episode per shard makes
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 import av
@@ -21,7 +19,7 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 from lerobot_vlact.testing.datasets_like import agilex_like, libero_like
-from factories import BIN, ENV, TINY_HEAD_FLAGS, run, train_command
+from factories import BIN, ENV, TINY_HEAD_FLAGS, run, stop_build_at, train_command
 
 from lerobot_vlact.data.mixture import shard as mixture_shard
 from lerobot_vlact.data.mixture.cli import build_mixture, partial_folder
@@ -164,21 +162,18 @@ def test_a_shard_that_raises_leaves_completed_shards_and_the_rerun_gives_the_sam
 def test_a_killed_build_resumes_where_it_stopped(sources, built, tmp_path, monkeypatch):
     root = tmp_path / "mixture"
     (tmp_path / "mixture.yaml").write_text(yaml.safe_dump(spec(sources, root)))
-    process = subprocess.Popen([str(BIN / "vlact-build-mixture"), str(tmp_path / "mixture.yaml")], env=ENV,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    done = partial_folder(root) / "logs" / "shards" / "completions"
-    deadline = time.time() + 120
-    while not (done.is_dir() and any(done.iterdir())) and process.poll() is None and time.time() < deadline:
-        time.sleep(0.05)
-    os.killpg(process.pid, signal.SIGKILL)
-    process.wait()
-    completed = sorted(p.name for p in done.iterdir())
-    assert not root.exists() and 1 <= len(completed) < 4, completed
+    # SIGKILL once shard 2 has saved its one episode, before LeRobot finalises it: shards 0 and 1 are complete
+    reached, _ = stop_build_at(tmp_path / "mixture.yaml", 2, 1, signal.SIGKILL, tmp_path / "paused")
+    assert reached, "the build never reached shard 2"
+    work = partial_folder(root)
+    assert not root.exists()
+    assert sorted(p.name for p in (work / "logs" / "shards" / "completions").iterdir()) == ["00000", "00001"]
+    assert (work / "shards" / "shard-00002.partial" / "data").is_dir()  # half-written, never complete
     ran = []
     real_write = mixture_shard.write_shard
     monkeypatch.setattr(mixture_shard, "write_shard", lambda folder, rank: ran.append(rank) or real_write(folder, rank))
     build_mixture(spec(sources, root))
-    assert ran == list(range(len(completed), 4))
+    assert ran == [2, 3]  # completed shards are skipped, the half-written one is rewritten
     assert_same_mixture(built[0], root)
 
 

@@ -9,7 +9,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 from lerobot_vlact.testing.datasets_like import libero_actions, write_dataset
-from factories import BIN, ENV, TINY_HEADS, make_batch, make_config, make_stats, run, train_command
+from factories import BIN, ENV, TINY_HEADS, make_batch, make_config, make_stats, run, stop_build_at, train_command
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 
@@ -77,7 +77,6 @@ def test_a_checkpoint_with_non_finite_weights_is_never_written(tiny_vlm, tmp_pat
 @pytest.mark.subprocess
 def test_a_mixture_build_interrupted_three_times_leaves_no_root_and_a_rerun_completes(tmp_path):
     import signal
-    import time
 
     import yaml
     from lerobot_vlact.testing.datasets_like import agilex_like, libero_like
@@ -95,21 +94,10 @@ def test_a_mixture_build_interrupted_three_times_leaves_no_root_and_a_rerun_comp
             {"root": str(agilex), "embodiment": "agilex", "weight": 1,
              "cameras": {"observation.images.cam_high": "observation.images.cam0", "observation.images.cam_left_wrist": "observation.images.cam1"}},
         ]}))
-    started = time.time()
-    run([str(BIN / "vlact-build-mixture"), str(spec)])  # timed once, to interrupt at points inside a build
-    duration = time.time() - started
-    import shutil
-
-    shutil.rmtree(root)
-    rng = np.random.default_rng(0)
-    for delay in rng.uniform(0.2, 0.8, 3) * duration:
-        # a shell that runs tests in the background starts children ignoring SIGINT: restore Ctrl-C
-        process = subprocess.Popen([str(BIN / "vlact-build-mixture"), str(spec)], env=ENV, stdout=subprocess.DEVNULL,
-                                   stderr=subprocess.DEVNULL,
-                                   preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-        time.sleep(delay)
-        process.send_signal(signal.SIGINT)
-        process.wait(timeout=120)
-        assert not root.exists(), f"a root appeared after SIGINT at {delay:.1f} s"
+    # two shards (LIBERO's two episodes, then AgileX's): inside the first, at its last episode, inside the second
+    for rank, episodes in ((0, 1), (0, 2), (1, 1)):
+        reached, code = stop_build_at(spec, rank, episodes, signal.SIGINT, tmp_path / "paused")
+        assert reached and code != 0, f"shard {rank} after {episodes} episodes: reached {reached}, exit {code}"
+        assert not root.exists(), f"a root appeared after SIGINT in shard {rank} after {episodes} episodes"
     run([str(BIN / "vlact-build-mixture"), str(spec)])
     assert (root / "meta" / "vlact_mixture.json").is_file()

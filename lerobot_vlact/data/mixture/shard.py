@@ -17,6 +17,7 @@ import json
 import os
 import shutil
 import tempfile
+import time
 from collections import Counter
 from pathlib import Path
 
@@ -32,6 +33,7 @@ from .plan import read_plan
 from .sources import TargetStream, fetch_files, flat_column
 
 SHARD_REPORT = "vlact_shard.json"
+PAUSE_HOOK = "VLACT_TEST_PAUSE_SHARD"  # a test hook: see `_pause_for_tests`
 STAT_NAMES = ("min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99")
 
 
@@ -203,6 +205,17 @@ def _write_episode(plan: dict, source: _Source, dataset, episode: dict, folder: 
     return counts
 
 
+def _pause_for_tests(rank: int, saved: int) -> None:
+    """Test hook. With VLACT_TEST_PAUSE_SHARD="RANK:EPISODES:FILE", the writer of shard RANK, once it has saved
+    EPISODES episodes (the shard not yet finalised), writes FILE and waits there until its process is stopped:
+    tests interrupt or kill a build at that exact point instead of after a guessed time."""
+    hook = os.environ.get(PAUSE_HOOK, "").split(":", 2)
+    if hook[:2] == [str(rank), str(saved)]:
+        Path(hook[2]).write_text(str(os.getpid()))
+        while True:
+            time.sleep(0.05)
+
+
 def write_shard(folder: Path, rank: int) -> dict:
     """Write shard `rank` of the plan in `folder` (see the module); returns its report."""
     from .encoder import ShardDataset
@@ -222,10 +235,11 @@ def write_shard(folder: Path, rank: int) -> dict:
     counts: Counter = Counter()
     streams = {"streams_copied": Counter(), "streams_encoded": Counter()}
     done = 0
-    for episode in shard["episodes"]:
+    for saved, episode in enumerate(shard["episodes"], 1):
         counts.update(_write_episode(plan, source, dataset, episode, partial, streams))
         done += episode["length"]
         set_progress(folder, rank, done)
+        _pause_for_tests(rank, saved)
     dataset.finalize()
     report = {"rank": rank, "source": shard["source"], "frames": done, "episodes": len(shard["episodes"]),
               "cleaning": dict(counts), **{k: dict(v) for k, v in streams.items()}}
