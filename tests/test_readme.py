@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import re
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -27,6 +28,29 @@ def code_blocks() -> list[str]:
     return re.findall(r"```(\w*)\n(.*?)```", README, re.S)
 
 
+def readme_recipe() -> list[str]:
+    """The recipe block's commands read as bash reads them, independently of scripts/run_recipe.py: the bash
+    block after "## The recipe, step by step", a backslash-newline joins two lines, `#` lines are comments."""
+    block = code_blocks()[1][1]
+    assert README.index("## The recipe, step by step") < README.index(block)
+    lines = block.replace("\\\n", "").splitlines()
+    return [line.strip() for line in lines if line.strip() and not line.lstrip().startswith("#")]
+
+
+def words(commands: list[str]) -> list[list[str]]:
+    """Each command's arguments as the shell splits them (what it runs; spacing between them is not part of it)."""
+    return [shlex.split(command) for command in commands]
+
+
+def test_the_runner_reads_the_readme_recipe_verbatim():
+    recipe = words(readme_recipe())
+    assert len(recipe) == 9 and recipe[0][:2] == ["vlact-record-libero-demo", "outputs/demo/libero_demo"]
+    assert recipe[4][:4] == ["lerobot-train", "--policy.type=vlact", "--policy.heads=[oft,pi,gr00t]",
+                             "--policy.freeze_vision_encoder=true"]  # a continued line joins the next
+    assert recipe[4][-2:] == ["--output_dir=outputs/demo/pretrain", "--policy.push_to_hub=false"]
+    assert words(run_recipe.recipe_commands(REPO / "README.md")) == recipe
+
+
 @pytest.mark.libero
 def test_the_readme_shows_only_the_two_commands_and_the_recipe():
     blocks = code_blocks()
@@ -34,7 +58,7 @@ def test_the_readme_shows_only_the_two_commands_and_the_recipe():
     commands = [line.split("#")[0].strip() for line in blocks[0][1].splitlines() if line.split("#")[0].strip()]
     assert commands == ["bash scripts/demo.sh", "bash scripts/test.sh"]
     assert "bash scripts/test.sh" in (REPO / ".ci" / "run").read_text()
-    recipe = run_recipe.recipe_commands(REPO / "README.md")
+    recipe = readme_recipe()
     assert [c.split()[0] for c in recipe] == [
         "vlact-record-libero-demo", "vlact-make-bimanual-demo", "vlact-make-demo-captions", "vlact-build-mixture",
         "lerobot-train", "lerobot-train", "lerobot-train", "lerobot-train", "lerobot-eval"]
@@ -54,10 +78,11 @@ def demo(tmp_path_factory) -> Path:
 @pytest.mark.subprocess
 def test_demo_runs_every_recipe_command_and_prints_a_summary(demo):
     output = (demo / "demo_output.txt").read_text()
-    recipe = run_recipe.recipe_commands(REPO / "README.md")
-    for number, command in enumerate(recipe, 1):
-        assert f"== [{number}/{len(recipe)}] {command}" in output, command  # verbatim
-        assert f"== step {number} done" in output
+    recipe = readme_recipe()
+    ran = re.findall(r"^== \[(\d+)/(\d+)\] (.*)$", output, re.M)
+    assert [(int(n), int(total)) for n, total, _ in ran] == [(n, len(recipe)) for n in range(1, len(recipe) + 1)]
+    assert words([command for _, _, command in ran]) == words(recipe)  # every command, verbatim, in order
+    assert re.findall(r"^== step (\d+) done", output, re.M) == [str(n) for n in range(1, len(recipe) + 1)]
     report = json.loads((demo / "outputs/demo/mixture/meta/vlact_mixture.json").read_text())["report"]
     libero = report["local/libero_demo"]
     assert libero["frames_kept"] >= 0.9 * libero["frames"]  # the recording's own actions pass the rules
