@@ -37,6 +37,17 @@ def make_config(vlm: str, **overrides) -> VLActConfig:
     return VLActConfig(**fields)
 
 
+def make_policy(vlm: str, seed: int = 0, stats: dict | None = None, **overrides):
+    """(policy, preprocessor, postprocessor) for `make_config(vlm, **overrides)`: the weights drawn after
+    torch.manual_seed(seed), the processors normalising with `stats` (default `make_stats()`)."""
+    from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
+
+    torch.manual_seed(seed)
+    config = make_config(vlm, **overrides)
+    policy = VLActPolicy(config)
+    return (policy, *make_vlact_pre_post_processors(config, make_stats() if stats is None else stats))
+
+
 def make_stats() -> dict:
     return {
         "observation.state": {"mean": torch.zeros(STATE_DIM), "std": torch.ones(STATE_DIM)},

@@ -4,17 +4,14 @@ loss and gradients as without it."""
 from __future__ import annotations
 
 import torch
-from factories import TINY_HEADS, make_batch, make_config, make_stats
+from factories import TINY_HEADS, make_batch, make_policy
 
-from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.policies.vlact.heads import checkpointing
 
 
 def loss_and_grads(tiny_vlm, enabled: bool):
-    torch.manual_seed(0)
-    config = make_config(tiny_vlm, heads=["pi", "gr00t"], gradient_checkpointing=enabled, **TINY_HEADS)
-    policy = VLActPolicy(config).train()
-    pre, _ = make_vlact_pre_post_processors(config, make_stats())
+    policy, pre, _ = make_policy(tiny_vlm, heads=["pi", "gr00t"], gradient_checkpointing=enabled, **TINY_HEADS)
+    policy.train()
     batch = pre(make_batch())
     torch.manual_seed(1)  # the same noise and flow times in both runs
     loss, info = policy.forward(batch)
@@ -45,9 +42,7 @@ def test_head_checkpointing_gives_the_same_loss_and_gradients(tiny_vlm, monkeypa
 def test_no_recomputation_without_grad(tiny_vlm, monkeypatch):
     calls = []
     monkeypatch.setattr(checkpointing, "checkpoint", lambda *a, **kw: calls.append(1))
-    torch.manual_seed(0)
-    config = make_config(tiny_vlm, heads=["pi"], gradient_checkpointing=True, **TINY_HEADS)
-    policy = VLActPolicy(config).eval()
-    pre, _ = make_vlact_pre_post_processors(config, make_stats())
+    policy, pre, _ = make_policy(tiny_vlm, heads=["pi"], gradient_checkpointing=True, **TINY_HEADS)
+    policy.eval()
     assert policy.predict_action_chunk(pre(make_batch(with_action=False))).shape == (2, 4, 7)
     assert calls == []

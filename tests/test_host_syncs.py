@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from factories import TINY_HEADS, make_batch, make_config, make_stats
+from factories import TINY_HEADS, make_batch, make_config, make_policy, make_stats
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.embodiments import get_embodiment
@@ -62,12 +62,10 @@ TABLE = [get_embodiment(n).spec() for n in ("franka_libero", "agilex", SO100)]
 
 @pytest.mark.parametrize("layout", [False, True], ids=["native", "layout"])
 def test_predict_action_chunk_has_no_host_sync_after_the_backbone(tiny_vlm, layout):
-    torch.manual_seed(0)
     # layout: a pre-trained backbone's table of three embodiments, acting as LIBERO's Franka
     extra = {"mixture_embodiments": TABLE, "embodiment": "franka_libero", "dataset_fps": 20.0} if layout else {}
-    config = make_config(tiny_vlm, heads=["oft", "pi", "gr00t"], **TINY_HEADS, **extra)
-    policy = VLActPolicy(config).eval()
-    pre, _ = make_vlact_pre_post_processors(config, make_stats())
+    policy, pre, _ = make_policy(tiny_vlm, heads=["oft", "pi", "gr00t"], **TINY_HEADS, **extra)
+    policy.eval()
     obs = pre(make_batch(with_action=False))
     for head in ("oft", "pi", "gr00t"):
         policy.config.inference_head = head

@@ -9,19 +9,15 @@ import pytest
 import torch
 from transformers import Qwen3VLForConditionalGeneration
 
-from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
+from lerobot_vlact import VLActPolicy
 from lerobot_vlact.policies.vlact import backbone as backbone_module
 
-from factories import CHUNK, adamw, make_batch, make_config, make_stats
+from factories import CHUNK, adamw, make_batch, make_policy
 
 
 @pytest.fixture()
 def policy_and_processors(tiny_vlm):
-    torch.manual_seed(0)
-    config = make_config(tiny_vlm)
-    policy = VLActPolicy(config)
-    pre, post = make_vlact_pre_post_processors(config, make_stats())
-    return policy, pre, post
+    return make_policy(tiny_vlm)
 
 
 @pytest.mark.slow

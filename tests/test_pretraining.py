@@ -7,19 +7,16 @@ import json
 import numpy as np
 import pytest
 import torch
-from factories import adamw, make_batch, make_config, make_stats
+from factories import adamw, make_batch, make_config, make_policy
 from PIL import Image
 
-from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
+from lerobot_vlact import VLActPolicy
 from lerobot_vlact.data.captions.sources import open_caption_source
 from lerobot_vlact.data.captions.stream import CaptionDataset, ShardedShuffle
 
 
 def build(tiny_vlm, seed=0, **overrides):
-    torch.manual_seed(seed)
-    config = make_config(tiny_vlm, **overrides)
-    policy = VLActPolicy(config)
-    pre, _ = make_vlact_pre_post_processors(config, make_stats())
+    policy, pre, _ = make_policy(tiny_vlm, seed, **overrides)
     return policy, pre
 
 

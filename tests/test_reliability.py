@@ -9,9 +9,9 @@ import pytest
 import torch
 from safetensors.torch import load_file
 from lerobot_vlact.testing.datasets_like import libero_actions, write_dataset
-from factories import BIN, ENV, TINY_HEADS, make_batch, make_config, make_stats, run, stop_build_at, train_command
+from factories import BIN, ENV, TINY_HEADS, make_batch, make_config, make_policy, run, stop_build_at, train_command
 
-from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
+from lerobot_vlact import VLActPolicy
 
 
 @pytest.fixture(scope="module")
@@ -51,10 +51,7 @@ def test_nan_actions_mask_trains_with_a_finite_loss(tiny_vlm, nan_dataset, tmp_p
 
 
 def test_a_non_finite_loss_stops_training_naming_the_losses(tiny_vlm, monkeypatch):
-    torch.manual_seed(0)
-    config = make_config(tiny_vlm, heads=["oft", "pi"], **TINY_HEADS)
-    policy = VLActPolicy(config)
-    pre, _ = make_vlact_pre_post_processors(config, make_stats())
+    policy, pre, _ = make_policy(tiny_vlm, heads=["oft", "pi"], **TINY_HEADS)
     batch = pre(make_batch())
     batch["index"] = torch.tensor([17, 18])
     policy.train()

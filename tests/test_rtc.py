@@ -10,27 +10,24 @@ import numpy as np
 import pytest
 import torch
 from lerobot_vlact.policies.vlact.config_errors import VLActConfigError
-from factories import ACTION_DIM, CAMERAS, STATE_DIM, TINY_HEADS, make_batch, make_config, make_stats
+from factories import ACTION_DIM, CAMERAS, STATE_DIM, TINY_HEADS, make_batch, make_config, make_policy
 from lerobot.policies.rtc.configuration_rtc import RTCConfig
 from lerobot.rollout.inference.rtc import RTCInferenceEngine, supports_rtc_inference
 
-from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 
 CHUNK = 8
 
 
 def build(tiny_vlm, head, rtc=True, **overrides):
-    torch.manual_seed(0)
     fields = dict(heads=[head], chunk_size=CHUNK, n_action_steps=CHUNK, **TINY_HEADS)
     fields.update(overrides)
     if rtc:
         fields["rtc_config"] = RTCConfig(execution_horizon=CHUNK)
-    config = make_config(tiny_vlm, **fields)
-    policy = VLActPolicy(config).eval()
+    policy, pre, post = make_policy(tiny_vlm, **fields)
+    policy.eval()
     g = torch.Generator().manual_seed(1)
     for param in policy.heads.parameters():  # as after training: zero-initialised gates are open
         param.data = 0.1 * torch.randn(param.shape, generator=g)
-    pre, post = make_vlact_pre_post_processors(config, make_stats())
     return policy, pre, post
 
 
