@@ -1,17 +1,21 @@
-"""Configs, stats and batches shaped like LIBERO's (two cameras, 8-dim state, 7-dim action)."""
+"""Configs, stats, batches and policies shaped like LIBERO's (two cameras, 8-dim state, 7-dim action), and the
+console commands the tests run (lerobot-train, lerobot-eval, an interrupted vlact-build-mixture)."""
 
 from __future__ import annotations
 
+import json
 import os
 import re
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import torch
 from lerobot.configs.types import FeatureType, PolicyFeature
 
-from lerobot_vlact import VLActConfig
+from lerobot_vlact import VLActConfig, VLActPolicy, make_vlact_pre_post_processors
 
 CAMERAS = ("observation.images.image", "observation.images.image2")
 STATE_DIM, ACTION_DIM, CHUNK = 8, 7, 4
@@ -40,8 +44,6 @@ def make_config(vlm: str, **overrides) -> VLActConfig:
 def make_policy(vlm: str, seed: int = 0, stats: dict | None = None, **overrides):
     """(policy, preprocessor, postprocessor) for `make_config(vlm, **overrides)`: the weights drawn after
     torch.manual_seed(seed), the processors normalising with `stats` (default `make_stats()`)."""
-    from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
-
     torch.manual_seed(seed)
     config = make_config(vlm, **overrides)
     policy = VLActPolicy(config)
@@ -87,18 +89,21 @@ SIZE = 64  # camera height/width of the recorded LIBERO demo and of the eval env
 ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
 
 
+SHORT_SCHEDULE = ("--policy.scheduler_warmup_steps=1", "--policy.scheduler_decay_steps=10")  # for a few-step run
+
+
 def train_command(vlm: str, data, out, *extra: str, repo_id: str = "local/libero_demo", steps: int = 2,
-                  batch_size: int = 2, hidden: int = 64, image: int = 32, log_freq: int = 1,
-                  push_to: str | None = None) -> list[str]:
+                  save_freq: int | None = None, batch_size: int = 2, hidden: int = 64, image: int = 32,
+                  log_freq: int = 1, push_to: str | None = None) -> list[str]:
     """Stock lerobot-train of a tiny VLAct (float32 on CPU, chunk 4, OFT width `hidden`, images `image` square) on
-    the dataset `repo_id` at `data`, `steps` steps saving once at the end; pushed to `push_to` if given, else not
-    pushed. `extra` flags come last."""
+    the dataset `repo_id` at `data`, `steps` steps saving every `save_freq` (default: once, at the end); pushed to
+    `push_to` if given, else not pushed. `extra` flags come last."""
     hub = ["--policy.push_to_hub=true", f"--policy.repo_id={push_to}"] if push_to else ["--policy.push_to_hub=false"]
     return [str(BIN / "lerobot-train"), "--policy.type=vlact", f"--policy.vlm_name_or_path={vlm}",
             "--policy.dtype=float32", "--policy.device=cpu", *hub, "--policy.chunk_size=4", "--policy.n_action_steps=4",
             f"--policy.oft_hidden_dim={hidden}", f"--policy.image_size=[{image},{image}]", f"--dataset.repo_id={repo_id}",
             f"--dataset.root={data}", f"--output_dir={out}", f"--steps={steps}", f"--batch_size={batch_size}",
-            "--num_workers=0", f"--save_freq={steps}", f"--log_freq={log_freq}", "--wandb.enable=false", *extra]
+            "--num_workers=0", f"--save_freq={save_freq or steps}", f"--log_freq={log_freq}", "--wandb.enable=false", *extra]
 
 
 def libero_eval_command(model_dir, out, *extra: str, episodes: int = 1, length: int = 8) -> list[str]:
@@ -115,6 +120,12 @@ def acting_heads(output: str) -> list[str]:
     return re.findall(r"VLAct acts with its '(\w+)' head", output)
 
 
+def eval_one_libero_episode(model_dir: Path, out: Path, *extra: str) -> tuple[dict, list[str]]:
+    """Stock lerobot-eval, one short episode of LIBERO-Object task 0; its eval_info.json and the heads it acted with."""
+    output = run(libero_eval_command(model_dir, out, *extra))
+    return json.loads((out / "eval_info.json").read_text()), acting_heads(output)
+
+
 def run(cmd: list[str], timeout: int = 600, cwd: Path | None = None) -> str:
     """Run a console command as a user would (in `cwd`); its output, or a failure showing the tail."""
     result = subprocess.run(cmd, env=ENV, capture_output=True, text=True, timeout=timeout, cwd=cwd)
@@ -127,15 +138,12 @@ def stop_build_at(spec: Path, rank: int, episodes: int, sig: int, pause: Path, t
     """vlact-build-mixture on `spec`, sent `sig` (to its process group, as Ctrl-C at a terminal) exactly when the
     writer of shard `rank` has saved `episodes` episodes: the shard writer's test hook (VLACT_TEST_PAUSE_SHARD,
     data/mixture/shard.py) writes `pause` there and waits. Whether the build got there, and its exit code."""
-    import signal
-    import time
-
-    from lerobot_vlact.data.mixture.shard import PAUSE_HOOK
+    from lerobot_vlact.data.mixture.shard import PAUSE_HOOK  # datatrove: imported by the build tests only
 
     pause.unlink(missing_ok=True)
     # SIGINT acts as at a terminal, even where the tests run in the background (whose children ignore it)
-    process = subprocess.Popen([str(BIN / "vlact-build-mixture"), str(spec)], env={**ENV, PAUSE_HOOK: f"{rank}:{episodes}:{pause}"},
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    process = subprocess.Popen([str(BIN / "vlact-build-mixture"), str(spec)],
+                               env={**ENV, PAUSE_HOOK: f"{rank}:{episodes}:{pause}"}, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + timeout
     while not pause.exists() and process.poll() is None and time.time() < deadline:

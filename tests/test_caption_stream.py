@@ -12,9 +12,8 @@ import numpy as np
 import PIL.Image
 import pytest
 import torch
-from factories import BIN, make_config, run
+from factories import BIN, SHORT_SCHEDULE, make_config, run, train_command
 from PIL import Image
-from test_cli import train_args
 from test_pretraining import write_llava
 from transformers import AutoTokenizer
 
@@ -177,9 +176,8 @@ def test_a_restored_stream_draws_the_batch_the_uninterrupted_stream_draws(tiny_v
 def test_resume_through_lerobot_train_draws_the_uninterrupted_batch(tiny_vlm, libero_demo, tmp_path):
     captions = write_llava(tmp_path, n=8)
     out = tmp_path / "run"
-    args = [a for a in train_args(tiny_vlm, libero_demo, out, steps=3) if not a.startswith("--save_freq")]
-    run([*args, "--save_freq=2", f"--policy.caption_data={captions}", "--policy.caption_batch_size=2",
-         "--policy.caption_num_workers=1"])
+    run(train_command(tiny_vlm, libero_demo, out, *SHORT_SCHEDULE, f"--policy.caption_data={captions}",
+                      "--policy.caption_batch_size=2", "--policy.caption_num_workers=1", steps=3, save_freq=2, image=64))
     checkpoints = out / "checkpoints"
     saved = {step: json.loads((checkpoints / step / "pretrained_model" / STATE_FILE).read_text())
              for step in ("000002", "000003")}

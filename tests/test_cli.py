@@ -15,18 +15,13 @@ from safetensors.torch import load_file
 
 from lerobot_vlact import VLActPolicy
 
-from factories import BIN, TINY_HEAD_FLAGS, acting_heads, libero_eval_command, run, train_command
-
-
-def train_args(vlm: str, data: Path, out: Path, steps: int) -> list[str]:
-    return train_command(vlm, data, out, "--policy.scheduler_warmup_steps=1", "--policy.scheduler_decay_steps=10",
-                         steps=steps, image=64)
+from factories import BIN, SHORT_SCHEDULE, TINY_HEAD_FLAGS, eval_one_libero_episode, run, train_command
 
 
 @pytest.fixture(scope="module")
 def trained(tiny_vlm, libero_demo, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("runs") / "scratch"
-    log = run(train_args(tiny_vlm, libero_demo, out, steps=3))
+    log = run(train_command(tiny_vlm, libero_demo, out, *SHORT_SCHEDULE, steps=3, image=64))
     assert "loss_oft:" in log and "loss:" in log
     return out
 
@@ -92,12 +87,6 @@ def test_fine_tune_from_policy_path(trained, libero_demo, tmp_path):
     assert changed, "fine-tuning changed no weight"
 
 
-def eval_one_libero_episode(model_dir: Path, out: Path, *extra: str) -> tuple[dict, list[str]]:
-    """Stock lerobot-eval, one short episode of LIBERO-Object task 0; its eval_info.json and the heads it acted with."""
-    output = run(libero_eval_command(model_dir, out, *extra))
-    return json.loads((out / "eval_info.json").read_text()), acting_heads(output)
-
-
 @pytest.mark.subprocess
 @pytest.mark.libero
 def test_eval_in_libero(trained, tmp_path):
@@ -109,7 +98,7 @@ def test_eval_in_libero(trained, tmp_path):
 def trained_three_heads(tiny_vlm, libero_demo, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("runs") / "three_heads"
     heads = ["--policy.heads=[oft,pi,gr00t]", *TINY_HEAD_FLAGS]
-    log = run(train_args(tiny_vlm, libero_demo, out, steps=3) + heads)
+    log = run(train_command(tiny_vlm, libero_demo, out, *SHORT_SCHEDULE, *heads, steps=3, image=64))
     for name in ("loss_oft", "loss_pi", "loss_gr00t"):
         assert name in log, name
     return out / "checkpoints" / "last" / "pretrained_model"
@@ -143,7 +132,8 @@ def test_fine_tune_with_a_fresh_head(trained_three_heads, libero_demo, tmp_path)
 @pytest.mark.libero
 def test_layout_fine_tune_and_eval_emit_native_actions(tiny_vlm, libero_demo, tmp_path):
     out = tmp_path / "layout"
-    run(train_args(tiny_vlm, libero_demo, out, steps=2) + ["--policy.action_layout=true", "--policy.embodiment=franka"])
+    run(train_command(tiny_vlm, libero_demo, out, *SHORT_SCHEDULE, "--policy.action_layout=true",
+                      "--policy.embodiment=franka", image=64))
     model_dir = out / "checkpoints" / "last" / "pretrained_model"
     info, heads = eval_one_libero_episode(model_dir, tmp_path / "eval")
     assert info["overall"]["n_episodes"] == 1 and heads == ["oft"]

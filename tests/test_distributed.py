@@ -11,8 +11,7 @@ import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
 from factories import make_config
-from factories import BIN, ENV, TINY_HEAD_FLAGS
-from test_cli import train_args
+from factories import BIN, ENV, SHORT_SCHEDULE, TINY_HEAD_FLAGS, train_command
 from test_pretraining import write_llava
 
 HEADS = ["--policy.heads=[oft,pi,gr00t]", *TINY_HEAD_FLAGS]
@@ -31,7 +30,7 @@ def test_accelerate_launch_two_processes_with_freezing_captions_and_three_heads(
     out = tmp_path / "ddp"
     cmd = [str(BIN / "accelerate"), "launch", "--multi_gpu", "--num_processes", "2", "--num_machines", "1",
            "--mixed_precision", "no", "--dynamo_backend", "no", "--main_process_port", str(free_port()),
-           *train_args(tiny_vlm, libero_demo, out, steps=3), *HEADS,
+           *train_command(tiny_vlm, libero_demo, out, *SHORT_SCHEDULE, steps=3, image=64), *HEADS,
            "--policy.freeze_vision_encoder=true", "--policy.freeze_llm_layers=0.5",
            f"--policy.caption_data={captions}", "--policy.caption_batch_size=2", "--policy.caption_num_workers=1"]
     result = subprocess.run(cmd, env=ENV, capture_output=True, text=True, timeout=600)

@@ -9,12 +9,11 @@ from pathlib import Path
 
 import pytest
 import torch
-from factories import BIN, TINY_HEADS, adamw, make_batch, make_config, make_stats, run
+from factories import BIN, SHORT_SCHEDULE, TINY_HEADS, adamw, eval_one_libero_episode, make_batch, make_config, make_stats, run, train_command
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.envs.configs import LiberoEnv
 from lerobot.policies.factory import make_policy
 from safetensors.torch import load_file
-from test_cli import eval_one_libero_episode, train_args
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 
@@ -124,7 +123,7 @@ def lora_run(tiny_vlm, libero_demo, tmp_path_factory) -> Path:
     runs = tmp_path_factory.mktemp("lora_runs")
     heads = ["--policy.heads=[oft,pi]", "--policy.pi_width=32", "--policy.pi_depth=2", "--policy.pi_heads=4",
              "--policy.pi_mlp_dim=64"]
-    run(train_args(tiny_vlm, libero_demo, runs / "base", steps=1) + heads)
+    run(train_command(tiny_vlm, libero_demo, runs / "base", *SHORT_SCHEDULE, *heads, steps=1, image=64))
     base = runs / "base" / "checkpoints" / "last" / "pretrained_model"
     out = runs / "lora"
     log = run([str(BIN / "lerobot-train"), f"--policy.path={base}", "--policy.push_to_hub=false",
@@ -152,8 +151,8 @@ def test_stock_lerobot_train_with_peft_saves_the_adapter_and_the_head(lora_run):
 @pytest.mark.subprocess
 @pytest.mark.libero
 def test_stock_lerobot_eval_runs_the_lora_checkpoint_in_libero(lora_run, tmp_path):
-    info = eval_one_libero_episode(lora_run / "checkpoints" / "last" / "pretrained_model", tmp_path / "eval")
-    assert info["overall"]["n_episodes"] == 1
+    info, heads = eval_one_libero_episode(lora_run / "checkpoints" / "last" / "pretrained_model", tmp_path / "eval")
+    assert info["overall"]["n_episodes"] == 1 and heads == ["oft"]  # the fresh head of the LoRA run
 
 
 @pytest.mark.subprocess
