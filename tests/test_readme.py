@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from factories import ENV
+from factories import ENV, acting_heads
 
 REPO = Path(__file__).resolve().parents[1]
 README = (REPO / "README.md").read_text()
@@ -119,3 +119,4 @@ def test_demo_fine_tuning_takes_the_papers_defaults_and_says_so(demo):
     assert (adapter / "adapter_config.json").is_file() and (adapter / "adapter_model.safetensors").is_file()
     evaluation = json.loads((demo / "outputs/demo/eval/eval_info.json").read_text())
     assert evaluation["overall"]["n_episodes"] == run_recipe.SCALES["tiny"]["eval_episodes"]
+    assert acting_heads((demo / "outputs" / "demo" / "logs" / "09_lerobot-eval.log").read_text()) == ["oft"]
