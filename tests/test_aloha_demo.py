@@ -109,21 +109,6 @@ def test_stock_lerobot_eval_runs_the_restored_policy_in_aloha(trained_on_aloha, 
     assert info["overall"]["n_episodes"] == 1
 
 
-def test_the_aloha_embodiment_puts_each_joint_and_gripper_in_its_slot():
-    from lerobot_vlact.embodiments import get_embodiment
-
-    aloha = get_embodiment("aloha")
-    native = torch.tensor([0.1, -0.96, 1.16, 0.0, -0.3, 3.3, 0.25,   # left arm (rad), left gripper 1/4 open
-                           -0.2, -0.5, 0.9, 0.05, 0.4, -1.0, 1.0])   # right arm, right gripper open
-    layout = aloha.to_layout(native)
-    expected = torch.zeros(20)
-    expected[0:6] = torch.tensor([0.1, -0.96, 1.16, 0.0, -0.3, -2.9831853])  # 3.3 rad wraps to 3.3 - 2 pi
-    expected[6:12] = torch.tensor([-0.2, -0.5, 0.9, 0.05, 0.4, -1.0])
-    expected[18] = 0.75  # gym-aloha's 1 open .. 0 closed -> the layout's 0 open .. 1 closed
-    expected[19] = 0.0
-    assert torch.allclose(layout, expected, atol=1e-6)
-
-
 def test_the_recorder_refuses_a_bad_task_and_a_folder_in_use(tmp_path, capsys):
     from lerobot_vlact.demo.record_aloha_demo import main
 

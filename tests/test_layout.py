@@ -60,6 +60,16 @@ ROUND_TRIPS = {
         on_the_circle=[0.5, -1.0, 3.5 - TWO_PI, TWO_PI - 3.5, 0.0, 1.25, 0.2, -0.5, 2.0, 3.0, -2.0, 0.1, 0.0, 0.9],
         reference=[0.0, 0.0, 3.0, -3.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5],
     ),
+    # gym-aloha (ALOHA sim, docs/layout.md): AgileX's order and slots, radians wrapped; its
+    # normalised grippers 1 open .. 0 closed -> 1 - g.
+    "aloha": dict(
+        fps=None,
+        native=[0.1, -0.96, 1.16, 0.0, -0.3, 3.3, 0.25, -0.2, -0.5, 0.9, 0.05, 0.4, -1.0, 1.0],
+        layout={0: 0.1, 1: -0.96, 2: 1.16, 3: 0.0, 4: -0.3, 5: 3.3 - TWO_PI, 18: 0.75,
+                6: -0.2, 7: -0.5, 8: 0.9, 9: 0.05, 10: 0.4, 11: -1.0, 19: 0.0},
+        on_the_circle=[0.1, -0.96, 1.16, 0.0, -0.3, 3.3 - TWO_PI, 0.25, -0.2, -0.5, 0.9, 0.05, 0.4, -1.0, 1.0],
+        reference=[0.0, 0.0, 0.0, 0.0, 0.0, 3.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5],
+    ),
     # SO-100 (configs/embodiments/so100_joints.yaml): degrees x pi / 180 into slots 0-4, wrapped;
     # gripper 100 open .. 0 closed -> 1 - g / 100.
     SO100: dict(
@@ -72,7 +82,7 @@ ROUND_TRIPS = {
 }
 
 
-@pytest.mark.parametrize("name", list(ROUND_TRIPS), ids=["franka", "franka_libero", "agilex", "so100_joints"])
+@pytest.mark.parametrize("name", list(ROUND_TRIPS), ids=["franka", "franka_libero", "agilex", "aloha", "so100_joints"])
 def test_layout_round_trip_matches_hand_written_values(name):
     case = ROUND_TRIPS[name]
     native = torch.tensor([case["native"]], dtype=torch.float64)

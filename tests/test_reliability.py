@@ -9,9 +9,9 @@ import pytest
 import torch
 from safetensors.torch import load_file
 from lerobot_vlact.testing.datasets_like import libero_actions, write_dataset
-from factories import BIN, ENV, TINY_HEADS, make_batch, make_config, make_stats, run
+from factories import BIN, ENV, TINY_HEADS, make_batch, make_config, make_policy, run, stop_build_at, train_command
 
-from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
+from lerobot_vlact import VLActPolicy
 
 
 @pytest.fixture(scope="module")
@@ -26,11 +26,7 @@ def nan_dataset(tmp_path_factory):
 
 
 def train(tiny_vlm, data, out, *extra):
-    return [str(BIN / "lerobot-train"), "--policy.type=vlact", f"--policy.vlm_name_or_path={tiny_vlm}",
-            "--policy.dtype=float32", "--policy.device=cpu", "--policy.push_to_hub=false", "--policy.chunk_size=4",
-            "--policy.n_action_steps=4", "--policy.oft_hidden_dim=32", "--policy.image_size=[32,32]",
-            "--dataset.repo_id=local/libero_nan", f"--dataset.root={data}", f"--output_dir={out}", "--steps=2",
-            "--batch_size=4", "--num_workers=0", "--save_freq=2", "--log_freq=1", "--wandb.enable=false", *extra]
+    return train_command(tiny_vlm, data, out, *extra, repo_id="local/libero_nan", batch_size=4, hidden=32)
 
 
 @pytest.mark.subprocess
@@ -55,10 +51,7 @@ def test_nan_actions_mask_trains_with_a_finite_loss(tiny_vlm, nan_dataset, tmp_p
 
 
 def test_a_non_finite_loss_stops_training_naming_the_losses(tiny_vlm, monkeypatch):
-    torch.manual_seed(0)
-    config = make_config(tiny_vlm, heads=["oft", "pi"], **TINY_HEADS)
-    policy = VLActPolicy(config)
-    pre, _ = make_vlact_pre_post_processors(config, make_stats())
+    policy, pre, _ = make_policy(tiny_vlm, heads=["oft", "pi"], **TINY_HEADS)
     batch = pre(make_batch())
     batch["index"] = torch.tensor([17, 18])
     policy.train()
@@ -81,7 +74,6 @@ def test_a_checkpoint_with_non_finite_weights_is_never_written(tiny_vlm, tmp_pat
 @pytest.mark.subprocess
 def test_a_mixture_build_interrupted_three_times_leaves_no_root_and_a_rerun_completes(tmp_path):
     import signal
-    import time
 
     import yaml
     from lerobot_vlact.testing.datasets_like import agilex_like, libero_like
@@ -99,21 +91,10 @@ def test_a_mixture_build_interrupted_three_times_leaves_no_root_and_a_rerun_comp
             {"root": str(agilex), "embodiment": "agilex", "weight": 1,
              "cameras": {"observation.images.cam_high": "observation.images.cam0", "observation.images.cam_left_wrist": "observation.images.cam1"}},
         ]}))
-    started = time.time()
-    run([str(BIN / "vlact-build-mixture"), str(spec)])  # timed once, to interrupt at points inside a build
-    duration = time.time() - started
-    import shutil
-
-    shutil.rmtree(root)
-    rng = np.random.default_rng(0)
-    for delay in rng.uniform(0.2, 0.8, 3) * duration:
-        # a shell that runs tests in the background starts children ignoring SIGINT: restore Ctrl-C
-        process = subprocess.Popen([str(BIN / "vlact-build-mixture"), str(spec)], env=ENV, stdout=subprocess.DEVNULL,
-                                   stderr=subprocess.DEVNULL,
-                                   preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-        time.sleep(delay)
-        process.send_signal(signal.SIGINT)
-        process.wait(timeout=120)
-        assert not root.exists(), f"a root appeared after SIGINT at {delay:.1f} s"
+    # two shards (LIBERO's two episodes, then AgileX's): inside the first, at its last episode, inside the second
+    for rank, episodes in ((0, 1), (0, 2), (1, 1)):
+        reached, code = stop_build_at(spec, rank, episodes, signal.SIGINT, tmp_path / "paused")
+        assert reached and code != 0, f"shard {rank} after {episodes} episodes: reached {reached}, exit {code}"
+        assert not root.exists(), f"a root appeared after SIGINT in shard {rank} after {episodes} episodes"
     run([str(BIN / "vlact-build-mixture"), str(spec)])
     assert (root / "meta" / "vlact_mixture.json").is_file()
