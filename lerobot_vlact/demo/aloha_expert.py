@@ -21,7 +21,7 @@ here on gym-aloha 0.1.5's own task classes:
 ``joint_trajectory(task, seed)`` runs steps 1-2 without rendering (a few seconds);
 ``replay_max_reward`` replays the result in the joint-space task without rendering. Measure the
 expert with ``python -m lerobot_vlact.demo.aloha_expert --task transfer_cube --episodes 20``
-(2026-12-17, seeds 0-19: transfer_cube 16/20 joint replays reach reward 4, insertion 0/10).
+(2026-12-17, seeds 0-19: transfer_cube 20/20 joint replays reach reward 4, insertion 3/20).
 """
 
 from __future__ import annotations
@@ -39,8 +39,8 @@ MEET_PEG = np.array([0.0, 0.5, 0.15])  # where peg and socket meet
 PEG_LIFT = 0.00715  # metres: the right gripper holds the peg this much higher than the socket
 OPEN, CLOSED = 1.0, 0.0  # gym-aloha's normalised gripper position
 PICK_PITCH = -60  # degrees: the right gripper's grasp tilt from its reset pose, about its y axis
-GRASP_Z = -0.015  # metres: the cube grasp's mocap height from the sampled (pre-settling) cube pose
-LEFT_REACH = np.array([0.02, 0, -0.02])  # metres: left mocap target from the held cube's centre
+GRASP_Z = -0.025  # metres: the cube grasp's mocap height from the sampled (pre-settling) cube pose
+LEFT_REACH = np.array([0.04, 0, -0.025])  # metres: left mocap target from the held cube's centre
 
 
 @dataclass(frozen=True)
@@ -148,7 +148,7 @@ def plan_handover(left: list, cube_xyz) -> list:
 
 
 ALIGN = 290  # step: both objects held apart at the meeting point; the peg is aimed from here on
-PEG_GRASP_Z, SOCKET_GRASP_Z = -0.025, -0.015  # metres from the sampled (pre-settling) object pose
+PEG_GRASP_Z, SOCKET_GRASP_Z = -0.04, -0.01  # metres from the sampled (pre-settling) object pose
 PEG_INTO_SOCKET = 0.085  # metres, peg centre - socket centre along x at the end: the pin is at 0.10
 
 
