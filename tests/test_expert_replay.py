@@ -79,3 +79,55 @@ def test_libero_expert_actions_through_the_layout_and_back_complete_the_task(tin
     assert steps == len(recorded)
     np.testing.assert_allclose(applied, recorded, atol=1e-5)  # the round trip gives back the expert's commands
 
+
+
+ALOHA_HORIZON = 400  # lerobot.envs.configs.AlohaEnv.episode_length, the recorder's plan length
+
+
+@pytest.fixture(scope="module")
+def aloha_expert_episode(tmp_path_factory):
+    root = tmp_path_factory.mktemp("replay") / "aloha_expert"
+    log = run([str(BIN / "vlact-record-aloha-demo"), str(root), "--task", "transfer_cube", "--episodes", "1",
+               "--seed", "0"], timeout=1500)
+    assert "seed 0: max reward 4 of 4 -> kept" in log  # the expert completes the task from seed 0 itself
+    return root
+
+
+@pytest.mark.aloha
+@pytest.mark.timeout(2400)  # recording and replay render 480 x 640 frames; a loaded 2-core machine is slow
+def test_aloha_expert_actions_through_the_layout_and_back_complete_the_task(tiny_vlm, aloha_expert_episode):
+    from lerobot.envs.configs import AlohaEnv
+    from lerobot.envs.factory import make_env_pre_post_processors
+    from lerobot.scripts.lerobot_eval import rollout
+
+    from lerobot_vlact.demo.aloha_expert import get_task
+    from lerobot_vlact.demo.record_aloha_demo import make_eval_env
+
+    meta = LeRobotDatasetMetadata("local/aloha_demo", root=aloha_expert_episode)
+    recorded = np.stack(LeRobotDataset("local/aloha_demo", root=aloha_expert_episode).hf_dataset["action"])
+    assert recorded[:, 13].max() == pytest.approx(1.0, abs=1e-3)  # gym-aloha's gripper: 1 open (right opens to grasp)
+    assert len(recorded) < ALOHA_HORIZON  # the env terminated at reward 4 before the plan's end
+    config = VLActConfig(vlm_name_or_path=tiny_vlm, dtype="float32", device="cpu", heads=["oft"],
+                         action_layout=True, embodiment="aloha", chunk_size=CHUNK,
+                         n_action_steps=EXECUTED, oft_hidden_dim=32, image_size=(32, 32), push_to_hub=False)
+    policy = make_policy(config, ds_meta=meta).eval()
+    assert policy.config.embodiment_spec["name"] == "aloha"
+    pre, post = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
+    policy.heads["oft"].sample = Oracle(policy, recorded)
+
+    # The recorder resets its env with reset(seed=[0]) and rollout resets with reset(seed=seeds):
+    # gym-aloha's reset(seed) places the cube at sample_box_pose(seed), so both start from one pose.
+    env_config = AlohaEnv(task="AlohaTransferCube-v0", fps=meta.fps, episode_length=ALOHA_HORIZON)
+    env = make_eval_env(get_task("transfer_cube"))  # make_env(env_config), rendering only the `top` camera it keeps
+    env_pre, env_post = make_env_pre_post_processors(env_config, policy_cfg=policy.config)
+    try:
+        policy.reset()
+        episode = rollout(env, policy, env_pre, env_post, pre, post, seeds=[0])
+    finally:
+        env.close()
+    steps = int((~episode["done"][0]).sum()) + 1
+    applied = episode["action"][0, :steps].numpy()
+    assert float(episode["reward"][0].max()) == 4.0, "the replayed expert failed where it had succeeded"
+    assert bool(episode["success"][0].any())
+    assert steps == len(recorded)
+    np.testing.assert_allclose(applied, recorded, atol=1e-5)  # the round trip gives back the expert's commands
