@@ -59,7 +59,7 @@ def test_the_dataset_holds_what_lerobot_eval_feeds_an_aloha_policy(aloha_demo):
     frame = ds[0]
     assert frame["observation.images.top"].shape == (3, 480, 640)
     assert frame["observation.state"].shape == (14,) and frame["action"].shape == (14,)
-    assert frame["task"] == "pick up the red cube with the right arm and hand it over to the left arm"
+    assert frame["task"] == "transfer_cube"  # what lerobot-eval's rollout reads from gym-aloha (env.task)
     # the first state is gym-aloha's START_ARM_POSE: waist 0, shoulder -0.96, elbow 1.16, ...
     assert torch.allclose(frame["observation.state"][:6], torch.tensor([0.0, -0.96, 1.16, 0.0, -0.3, 0.0]), atol=2e-3)
     # ... with the fingers at 0.02239 m, normalised (0.02239 - 0.01844) / (0.058 - 0.01844) = 0.0998

@@ -45,22 +45,16 @@ LEFT_REACH = np.array([0.04, 0, -0.025])  # metres: left mocap target from the h
 
 @dataclass(frozen=True)
 class AlohaTask:
-    """One gym-aloha task: its names, prompt and object joints."""
+    """One gym-aloha task: its names and object joints."""
 
     name: str  # the recorder's --task
     env_task: str  # LeRobot's --env.task (gym id without the "gym_aloha/" namespace)
-    description: str  # the dataset's task string
     object_joints: tuple[str, ...]  # free joints set from the sampled pose, in sample order
 
 
 TASKS = {
-    "transfer_cube": AlohaTask("transfer_cube", "AlohaTransferCube-v0",
-                               "pick up the red cube with the right arm and hand it over to the left arm",
-                               ("red_box_joint",)),
-    "insertion": AlohaTask("insertion", "AlohaInsertion-v0",
-                           "pick up the red peg with the right arm and the blue socket with the left arm "
-                           "and insert the peg into the socket",
-                           ("red_peg_joint", "blue_socket_joint")),
+    "transfer_cube": AlohaTask("transfer_cube", "AlohaTransferCube-v0", ("red_box_joint",)),
+    "insertion": AlohaTask("insertion", "AlohaInsertion-v0", ("red_peg_joint", "blue_socket_joint")),
 }
 
 

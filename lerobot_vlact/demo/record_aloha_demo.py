@@ -82,10 +82,23 @@ def _render_top_only(sim_task) -> None:
     sim_task.get_observation = observe
 
 
+def eval_task_text(vec) -> str:
+    """The task string `lerobot-eval`'s rollout gives the policy for this env: the sub-env's
+    `task_description`, else its `task`. gym-aloha has only `task`, its short name
+    ("transfer_cube"), so that is the dataset's task: a language-conditioned policy then reads at
+    evaluation the prompt it was trained on."""
+    for name in ("task_description", "task"):
+        try:
+            return str(list(vec.call(name))[0])
+        except (AttributeError, NotImplementedError):
+            continue
+    raise ValueError("the ALOHA env has neither 'task_description' nor 'task'; lerobot-eval would give an empty task")
+
+
 def record_episode(ds, vec, task: AlohaTask, seed: int, actions: np.ndarray) -> float:
     """Replay `actions` from reset(seed), adding one frame per step; the episode's max reward."""
     raw, _ = vec.reset(seed=[seed])
-    best = 0.0
+    best, text = 0.0, eval_task_text(vec)
     for action in actions.astype(np.float32):
         raw_next, reward, terminated, truncated, _ = vec.step(action[None])
         best = max(best, float(reward[0]))
@@ -95,7 +108,7 @@ def record_episode(ds, vec, task: AlohaTask, seed: int, actions: np.ndarray) -> 
             "action": action,
             "next.reward": np.array([reward[0]], dtype=np.float32),
             "next.success": np.array([best >= MAX_REWARD]),
-            "task": task.description,
+            "task": text,
         })
         raw = raw_next
         if terminated[0] or truncated[0]:
