@@ -19,6 +19,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetad
 from lerobot.policies.factory import make_policy, make_pre_post_processors
 
 from lerobot_vlact import VLActConfig
+from lerobot_vlact.processors.prompt import PROMPT_KEY
 
 SIZE, MAX_STEPS, CHUNK, EXECUTED = 64, 260, 8, 5  # EXECUTED < CHUNK: the queue drops each chunk's tail
 
@@ -44,6 +45,13 @@ class Oracle:
         return self.policy.layout.to_layout(self.recorded[index])[None]
 
 
+def prompts_read(policy) -> list[str]:
+    """The instructions the policy's backbone pass reads, collected as the rollout runs."""
+    seen, encode = [], policy._encode
+    policy._encode = lambda batch: seen.extend(batch[PROMPT_KEY]) or encode(batch)
+    return seen
+
+
 @pytest.mark.libero
 def test_libero_expert_actions_through_the_layout_and_back_complete_the_task(tiny_vlm, expert_episode):
     from lerobot_vlact.demo.libero_setup import ensure_libero
@@ -63,6 +71,7 @@ def test_libero_expert_actions_through_the_layout_and_back_complete_the_task(tin
     pre, post = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
     oracle = Oracle(policy, recorded)
     policy.heads["oft"].sample = oracle
+    prompts = prompts_read(policy)
 
     env_config = LiberoEnv(task="libero_object", task_ids=[0], fps=meta.fps, episode_length=MAX_STEPS,
                            observation_height=SIZE, observation_width=SIZE)  # as lerobot-eval builds it
@@ -78,6 +87,7 @@ def test_libero_expert_actions_through_the_layout_and_back_complete_the_task(tin
     assert bool(episode["success"][0].any()), "the replayed expert failed where it had succeeded"
     assert steps == len(recorded)
     np.testing.assert_allclose(applied, recorded, atol=1e-5)  # the round trip gives back the expert's commands
+    assert set(prompts) == set(meta.tasks.index)  # evaluation reads the prompt the dataset trains on
 
 
 
@@ -114,6 +124,7 @@ def test_aloha_expert_actions_through_the_layout_and_back_complete_the_task(tiny
     assert policy.config.embodiment_spec["name"] == "aloha"
     pre, post = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
     policy.heads["oft"].sample = Oracle(policy, recorded)
+    prompts = prompts_read(policy)
 
     # The recorder resets its env with reset(seed=[0]) and rollout resets with reset(seed=seeds):
     # gym-aloha's reset(seed) places the cube at sample_box_pose(seed), so both start from one pose.
@@ -131,3 +142,4 @@ def test_aloha_expert_actions_through_the_layout_and_back_complete_the_task(tiny
     assert bool(episode["success"][0].any())
     assert steps == len(recorded)
     np.testing.assert_allclose(applied, recorded, atol=1e-5)  # the round trip gives back the expert's commands
+    assert set(prompts) == set(meta.tasks.index)  # evaluation reads the prompt the dataset trains on
