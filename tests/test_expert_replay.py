@@ -52,6 +52,23 @@ def prompts_read(policy) -> list[str]:
     return seen
 
 
+def replay_from_seed_0(env, policy, env_pre, env_post, pre, post, recorded, prompts, meta) -> dict:
+    """LeRobot's rollout of the oracle policy from the recorded episode's seed (the env is closed after);
+    the episode applies exactly the recorded commands and reads the dataset's prompt."""
+    from lerobot.scripts.lerobot_eval import rollout
+
+    try:
+        policy.reset()
+        episode = rollout(env, policy, env_pre, env_post, pre, post, seeds=[0])
+    finally:
+        env.close()
+    steps = int((~episode["done"][0]).sum()) + 1
+    assert steps == len(recorded)
+    np.testing.assert_allclose(episode["action"][0, :steps].numpy(), recorded, atol=1e-5)  # the round trip
+    assert set(prompts) == set(meta.tasks.index)  # evaluation reads the prompt the dataset trains on
+    return episode
+
+
 @pytest.mark.libero
 def test_libero_expert_actions_through_the_layout_and_back_complete_the_task(tiny_vlm, expert_episode):
     from lerobot_vlact.demo.libero_setup import ensure_libero
@@ -59,7 +76,6 @@ def test_libero_expert_actions_through_the_layout_and_back_complete_the_task(tin
     ensure_libero(quiet=True)
     from lerobot.envs.configs import LiberoEnv
     from lerobot.envs.factory import make_env, make_env_pre_post_processors
-    from lerobot.scripts.lerobot_eval import rollout
 
     meta = LeRobotDatasetMetadata("local/libero_demo", root=expert_episode)
     recorded = np.stack(LeRobotDataset("local/libero_demo", root=expert_episode).hf_dataset["action"])
@@ -77,17 +93,8 @@ def test_libero_expert_actions_through_the_layout_and_back_complete_the_task(tin
                            observation_height=SIZE, observation_width=SIZE)  # as lerobot-eval builds it
     env = make_env(env_config, n_envs=1, use_async_envs=False)["libero_object"][0]
     env_pre, env_post = make_env_pre_post_processors(env_config, policy_cfg=policy.config)
-    try:
-        policy.reset()
-        episode = rollout(env, policy, env_pre, env_post, pre, post, seeds=[0])
-    finally:
-        env.close()
-    steps = int((~episode["done"][0]).sum()) + 1
-    applied = episode["action"][0, :steps].numpy()
+    episode = replay_from_seed_0(env, policy, env_pre, env_post, pre, post, recorded, prompts, meta)
     assert bool(episode["success"][0].any()), "the replayed expert failed where it had succeeded"
-    assert steps == len(recorded)
-    np.testing.assert_allclose(applied, recorded, atol=1e-5)  # the round trip gives back the expert's commands
-    assert set(prompts) == set(meta.tasks.index)  # evaluation reads the prompt the dataset trains on
 
 
 
@@ -108,7 +115,6 @@ def aloha_expert_episode(tmp_path_factory):
 def test_aloha_expert_actions_through_the_layout_and_back_complete_the_task(tiny_vlm, aloha_expert_episode):
     from lerobot.envs.configs import AlohaEnv
     from lerobot.envs.factory import make_env_pre_post_processors
-    from lerobot.scripts.lerobot_eval import rollout
 
     from lerobot_vlact.demo.aloha_expert import get_task
     from lerobot_vlact.demo.record_aloha_demo import make_eval_env
@@ -131,15 +137,6 @@ def test_aloha_expert_actions_through_the_layout_and_back_complete_the_task(tiny
     env_config = AlohaEnv(task="AlohaTransferCube-v0", fps=meta.fps, episode_length=ALOHA_HORIZON)
     env = make_eval_env(get_task("transfer_cube"))  # make_env(env_config), rendering only the `top` camera it keeps
     env_pre, env_post = make_env_pre_post_processors(env_config, policy_cfg=policy.config)
-    try:
-        policy.reset()
-        episode = rollout(env, policy, env_pre, env_post, pre, post, seeds=[0])
-    finally:
-        env.close()
-    steps = int((~episode["done"][0]).sum()) + 1
-    applied = episode["action"][0, :steps].numpy()
+    episode = replay_from_seed_0(env, policy, env_pre, env_post, pre, post, recorded, prompts, meta)
     assert float(episode["reward"][0].max()) == 4.0, "the replayed expert failed where it had succeeded"
     assert bool(episode["success"][0].any())
-    assert steps == len(recorded)
-    np.testing.assert_allclose(applied, recorded, atol=1e-5)  # the round trip gives back the expert's commands
-    assert set(prompts) == set(meta.tasks.index)  # evaluation reads the prompt the dataset trains on
