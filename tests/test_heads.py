@@ -237,3 +237,25 @@ def test_gr00t_embodiment_projections_route_per_sample_and_absent_ones_get_zero_
     same_first = head.sample(z, z_mask, policy._head_inputs(batch, torch.tensor([0, 0])), noise=noise)
     torch.testing.assert_close(routed[0], same_first[0], atol=1e-5, rtol=0)  # row 0 kept its projection
     assert (routed[1] - same_first[1]).abs().max() > 1e-3  # row 1 switched projections
+
+
+def test_oft_reads_the_state_only_when_asked_and_names_a_missing_state(tiny_vlm):
+    plain, pre = build(tiny_vlm, ["oft"])
+    assert plain.heads["oft"].state_in is None  # the paper's OFT: queries only
+    policy, pre = build(tiny_vlm, ["oft"], oft_use_state=True)
+    assert policy.heads["oft"].state_in.weight.shape == (1, 64, 8)  # (embodiments, backbone width, state dim)
+    batch = pre(make_batch())
+    with torch.no_grad():
+        z, z_mask = policy._encode(batch)
+        ids = torch.zeros(2, dtype=torch.long)
+        head = policy.heads["oft"]
+        chunk = head.sample(z, z_mask, HeadInputs(state=batch["observation.state"], embodiment_id=ids))
+        moved = head.sample(z, z_mask, HeadInputs(state=batch["observation.state"] + 1.0, embodiment_id=ids))
+        assert (chunk - moved).abs().max() > 1e-4  # the prediction depends on the state
+        by_hand = head.mlp(z[:, head.query_positions] + head.state_in(batch["observation.state"], ids)[:, None])
+        torch.testing.assert_close(chunk, by_hand)  # state projected and added to every query state
+        with pytest.raises(KeyError, match="oft_use_state.*'observation.state'"):
+            head.sample(z, z_mask, HeadInputs(state=None, embodiment_id=ids))
+    loss, _ = policy.forward(batch)
+    loss.backward()
+    assert policy.heads["oft"].state_in.weight.grad.abs().sum() > 0

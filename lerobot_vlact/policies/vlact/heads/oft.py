@@ -4,6 +4,9 @@ Paper (appendix "Details of Action Heads"): a_hat_{t+k} = g(h_k), trained with L
 The K queries are K distinct learned embeddings owned by the head (`query_embeddings`): the
 backbone places them at the query positions of its first trainable layer, so they train
 whatever is frozen below and are re-initialised with the head.
+With `oft_use_state` (off by default: the paper's OFT reads no state) the normalised
+proprioceptive state, projected per embodiment, is added to every query's hidden state before
+the MLP, as OpenVLA-OFT's proprio input does for LIBERO.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import torch
 from torch import Tensor, nn
 
 from .base import ActionHead, HeadInputs, init_linear, per_sample_mean
+from .embodiment_linear import EmbodimentLinear
 from .spec import HeadFields
 from .wrap import WrapLoss, wrap_loss_from, wrap_term
 
@@ -21,10 +25,12 @@ from .wrap import WrapLoss, wrap_loss_from, wrap_term
 @dataclass
 class OFTFields(HeadFields):
     """oft_hidden_dim: width of the OFT MLP (the paper: 5120 for the 2560-wide 4B backbone).
-    oft_num_blocks: residual blocks in the OFT MLP (the paper: 2)."""
+    oft_num_blocks: residual blocks in the OFT MLP (the paper: 2).
+    oft_use_state: add the projected `observation.state` to the query states (off: the paper)."""
 
     oft_hidden_dim: int = 5120
     oft_num_blocks: int = 2
+    oft_use_state: bool = False
 
 
 class ResidualBlock(nn.Module):
@@ -44,7 +50,7 @@ class OFTHead(ActionHead):
     compile_targets = ("forward",)
 
     def __init__(self, input_dim: int, hidden_dim: int, num_blocks: int, chunk_size: int, action_dim: int,
-                 wrap: WrapLoss | None = None):
+                 wrap: WrapLoss | None = None, state_dim: int = 0, num_embodiments: int = 1):
         super().__init__()
         self.n_queries = chunk_size
         self.query_positions = slice(-chunk_size, None)  # alone; the policy assigns its own slice
@@ -60,12 +66,21 @@ class OFTHead(ActionHead):
         )
         init_linear(self)
         nn.init.trunc_normal_(self.query_embeddings, std=0.02)
+        self.state_in = EmbodimentLinear(num_embodiments, state_dim, input_dim) if state_dim else None
 
-    def forward(self, z: Tensor) -> Tensor:
-        return self.mlp(z[:, self.query_positions].float())
+    def forward(self, z: Tensor, inputs: HeadInputs | None = None) -> Tensor:
+        queries = z[:, self.query_positions].float()
+        if self.state_in is not None:
+            if inputs is None or inputs.state is None:
+                raise KeyError("OFT head with --policy.oft_use_state=true: expected 'observation.state' in the batch, "
+                               "found none")
+            ids = inputs.embodiment_id
+            ids = torch.zeros(z.shape[0], dtype=torch.long, device=z.device) if ids is None else ids.long()
+            queries = queries + self.state_in(inputs.state.float(), ids)[:, None]
+        return self.mlp(queries)
 
     def loss(self, z: Tensor, z_mask: Tensor, targets, inputs: HeadInputs) -> Tensor:
-        prediction = self(z)
+        prediction = self(z, inputs)
         loss = per_sample_mean((prediction - targets.actions).abs(), targets.valid)
         if self.wrap is not None and targets.periodic is not None:  # L_total = L_action + L_wrap
             on_joints = targets.valid * targets.periodic[:, None, :]
@@ -73,9 +88,9 @@ class OFTHead(ActionHead):
         return loss
 
     def sample(self, z: Tensor, z_mask: Tensor, inputs: HeadInputs, noise: Tensor | None = None) -> Tensor:
-        return self(z)
+        return self(z, inputs)
 
 
 def build_oft(config, z_dim: int, state_dim: int, num_embodiments: int) -> OFTHead:
     return OFTHead(z_dim, config.oft_hidden_dim, config.oft_num_blocks, config.chunk_size, config.action_dim,
-                   wrap_loss_from(config))
+                   wrap_loss_from(config), state_dim if config.oft_use_state else 0, num_embodiments)
