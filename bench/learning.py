@@ -11,6 +11,7 @@ before it runs.
 
     .venv/bin/python bench/learning.py --env libero --task 0 --episodes 20 --steps 3000 --eval-every 1000
     .venv/bin/python bench/learning.py --env aloha --task transfer_cube --episodes 20 --steps 3000
+    .venv/bin/python bench/learning.py --data DATASET_ROOT ...   # reuse a recording of the same env and task
 """
 
 from __future__ import annotations
@@ -68,6 +69,7 @@ def train_flags(args, data: Path, out: Path) -> list[str]:
 def policy_flags(args, backbone: Path) -> dict[str, list[str]]:
     return {
         "vlact": ["--policy.type=vlact", f"--policy.vlm_name_or_path={backbone}", "--policy.heads=[oft]",
+                  f"--policy.oft_use_state={str(args.state).lower()}",
                   "--policy.dtype=float32", f"--policy.image_size=[{args.policy_size},{args.policy_size}]",
                   "--policy.oft_hidden_dim=128", "--policy.optimizer_lr=1e-3", "--policy.optimizer_lr_backbone=1e-4",
                   "--policy.scheduler_warmup_steps=50", f"--policy.scheduler_decay_steps={args.steps}"],
@@ -101,6 +103,10 @@ def main() -> None:
     parser.add_argument("--policy-size", type=int, default=128, help="VLAct's --policy.image_size")
     parser.add_argument("--max-steps", type=int, default=280, help="LIBERO episode length")
     parser.add_argument("--policies", nargs="+", default=["vlact", "act"], choices=["vlact", "act"])
+    parser.add_argument("--state", action=argparse.BooleanOptionalAction, default=True,
+                        help="VLAct's OFT head reads observation.state (--policy.oft_use_state), as ACT does")
+    parser.add_argument("--backbone-size", default="tiny", help="vlact-make-tiny-backbone --size")
+    parser.add_argument("--data", type=Path, help="an existing recording of this env and task (else one is recorded)")
     parser.add_argument("--workdir", type=Path, required=True, help="a new folder for data, runs and results")
     args = parser.parse_args()
     if args.env == "aloha" and args.task not in ALOHA_TASKS:
@@ -109,9 +115,10 @@ def main() -> None:
         parser.error(f"--workdir: expected a new folder, found {args.workdir} (results are never overwritten)")
     logs = args.workdir / "logs"
     logs.mkdir(parents=True)
-    data, backbone = args.workdir / f"{args.env}_demo", args.workdir / "tiny_backbone"
-    record(args, data, logs)
-    run([str(BIN / "vlact-make-tiny-backbone"), str(backbone)], logs / "backbone.log")
+    data, backbone = args.data or args.workdir / f"{args.env}_demo", args.workdir / "tiny_backbone"
+    if args.data is None:
+        record(args, data, logs)
+    run([str(BIN / "vlact-make-tiny-backbone"), str(backbone), "--size", args.backbone_size], logs / "backbone.log")
     results = {"args": {k: str(v) for k, v in vars(args).items()}, "policies": {}}
     for name in args.policies:
         out = args.workdir / name
