@@ -160,7 +160,7 @@ def folder_hash(folder: Path) -> str:
     (lambda d: d["sources"][1].update(embodiment="franka"), r"sources\[1\] \(local/agilex\): embodiment 'franka' expects 7-dim actions, the dataset has 14-dim actions"),
     (lambda d: d["sources"][0]["cameras"].update({"observation.images.top": d["sources"][0]["cameras"].pop("observation.images.image")}),
      r"camera 'observation.images.top' not in the dataset"),
-    (lambda d: d["sources"][0]["cameras"].pop("observation.images.image2"), r"sources\[0\]\.cameras: no source camera mapped to \['observation.images.cam1'\]"),
+    (lambda d: d["sources"][0].update(cameras={}), r"sources\[0\]\.cameras: expected a mapping of one or more source cameras to the mixture's cameras \['observation.images.cam0', 'observation.images.cam1'\], found \{\}"),
     (lambda d: d.pop("root"), r"'root': expected a string, found None"),
     (lambda d: d.update(image_size=[0, 0]), r"'image_size': expected \[height, width\], each a multiple of 32, found \[0, 0\]"),
     (lambda d: d.update(chunk_size=0), r"'chunk_size': expected an integer >= 1, found 0"),

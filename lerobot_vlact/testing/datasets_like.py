@@ -7,6 +7,10 @@
 - AgileX / RoboTwin 2.0: robot_type "agilex", 14-dim absolute joints in radians (left 6, left
   gripper, right 6, right gripper), wrist rolls near +-pi, grippers 1 open / 0 closed, three
   cameras cam_high / cam_left_wrist / cam_right_wrist, video-backed.
+- ALOHA (gym-aloha, `vlact-record-aloha-demo`): robot_type "aloha", 50 fps, ONE camera
+  observation.images.top at 480x640, video-backed; 14-dim absolute joint targets in radians (left 6,
+  left gripper, right 6, right gripper), grippers 1 open / 0 closed, action and state named per motor,
+  task = the env's short name ("transfer_cube").
 - DROID: three cameras at 180x320, video-backed, 15 fps, delta EEF in metres / radians per step.
 - SO-100-style arms (lerobot/svla_so100_*): absolute joint positions in degrees, action and state
   named per motor (`shoulder_pan.pos`, ...), 30 fps; a joint may run past 180 degrees.
@@ -46,6 +50,16 @@ def agilex_actions(steps: int, rng) -> np.ndarray:
     actions = np.zeros((steps, 14))
     actions[:, :6], actions[:, 7:13] = joints[:, :6], joints[:, 6:]
     open_ = (t[:, 0] < 0.8).astype(float)  # open 80% of the time
+    actions[:, 6], actions[:, 13] = open_, open_
+    return actions
+
+
+def aloha_actions(steps: int, rng) -> np.ndarray:
+    t = np.linspace(0, 1, steps)[:, None]
+    joints = 0.3 * np.sin(2 * math.pi * t + rng.uniform(0, 6, (1, 12))) + rng.uniform(-0.8, 0.8, (1, 12))
+    actions = np.zeros((steps, 14))
+    actions[:, :6], actions[:, 7:13] = joints[:, :6], joints[:, 6:]
+    open_ = (t[:, 0] < 0.6).astype(float)  # closes on the object for the last 40%
     actions[:, 6], actions[:, 13] = open_, open_
     return actions
 
@@ -107,6 +121,18 @@ def droid_like(root: Path, tasks=("put the marker in the cup",), steps=20, seed=
                "observation.images.wrist_image_left"]
     return write_dataset(root, cameras=cameras, size=(180, 320), fps=15, robot_type="franka", episodes=episodes,
                          state_dim=8, video=True, seed=seed)
+
+
+ALOHA_MOTORS = [f"{side}_{joint}" for side in ("left", "right")
+                for joint in ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate", "gripper")]
+
+
+def aloha_like(root: Path, tasks=("transfer_cube",), steps=30, size=(480, 640), seed=3) -> Path:
+    """`size`: gym-aloha renders 480x640; a test may pass a smaller one to save encoding time."""
+    rng = np.random.default_rng(seed)
+    episodes = [(aloha_actions(steps, rng), task) for task in tasks]
+    return write_dataset(root, cameras=["observation.images.top"], size=size, fps=50, robot_type="aloha",
+                         episodes=episodes, state_dim=14, video=True, seed=seed, names=ALOHA_MOTORS)
 
 
 DEGREE_ARM_JOINTS = ["shoulder_pan.pos", "shoulder_lift.pos", "elbow_flex.pos", "wrist_flex.pos", "wrist_roll.pos",

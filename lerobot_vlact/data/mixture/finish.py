@@ -123,8 +123,8 @@ def finish_mixture(folder: Path) -> Path:
                        roots=[shard_path(folder, r) for r in ranks], aggr_root=out)
     restore_nan(out)
     table = [Embodiment.from_spec(e, f"{folder}/plan.json embodiments[{i}]") for i, e in enumerate(plan["embodiments"])]
-    sources = [{"name": s["name"], "embodiment": s["embodiment"]["name"], "weight": s["weight"], "fps": s["fps"]}
-               for s in plan["sources"]]
+    sources = [{"name": s["name"], "embodiment": s["embodiment"]["name"], "weight": s["weight"], "fps": s["fps"],
+                "cameras": [c for c in plan["cameras"] if c not in s["placeholder_cameras"]]} for s in plan["sources"]]
     write_mixture_metadata(out, table, sources, {**merged_report(plan, reports), "warnings": plan["warnings"]})
     if root.exists():
         raise FileExistsError(f"{root} appeared while the mixture was being built; the mixture is left in {out}")

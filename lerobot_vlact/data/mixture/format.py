@@ -6,7 +6,14 @@ A mixture is a LeRobot dataset whose
 - `observation.vlact_sample_weight` (1,) float holds its mixture weight (0 for a discarded chunk);
 - `meta/vlact_mixture.json` holds {"embodiments": [Embodiment.spec()...], "sources": [...],
   "report": {...}, "report_of": ...}: the cleaning report describes the build itself;
-- the embodiment column's entry in `meta/info.json` features also holds the table (`TABLE_KEY`).
+- the embodiment column's entry in `meta/info.json` features also holds the table (`TABLE_KEY`)
+  and, per table entry, the mixture cameras that embodiment has (`CAMERAS_KEY`, in the mixture's
+  camera order). A mixture built before it was kept there has every camera on every embodiment.
+Every frame holds every camera column (LeRobot's dataset needs every feature on every frame): a
+camera its embodiment lacks holds `PLACEHOLDER_VALUE` in every pixel (a black frame, which the
+video encoder reduces to almost nothing), and the policy never gives it to the backbone: each
+sample's prompt has the images of its embodiment's cameras only. The camera's image statistics
+include those frames; the policy does not normalise images with them.
 The two per-frame columns start with `observation.` so LeRobot passes them to the policy; the
 policy removes them from its input features, so they are never normalised.
 
@@ -29,6 +36,8 @@ COLUMN_PREFIX = "observation.vlact_"
 EMBODIMENT_COLUMN = "observation.vlact_embodiment"
 WEIGHT_COLUMN = "observation.vlact_sample_weight"
 TABLE_KEY = "vlact_embodiments"
+CAMERAS_KEY = "vlact_embodiment_cameras"
+PLACEHOLDER_VALUE = 0  # uint8, every pixel of an absent camera's frame
 REPORT_OF = ("the build by vlact-build-mixture; a copy edited by lerobot-edit-dataset keeps the embodiment table "
              "(in meta/info.json) but not this file, so this report describes the original build")
 
@@ -41,9 +50,29 @@ def has_mixture_columns(features) -> bool:
     return any(str(key).startswith(COLUMN_PREFIX) for key in features)
 
 
-def embodiment_feature(table: list[Embodiment]) -> dict:
-    """The LeRobot feature of `EMBODIMENT_COLUMN`, (1,) float32, carrying the table's specs."""
-    return {"dtype": "float32", "shape": (1,), "names": None, TABLE_KEY: [e.spec() for e in table]}
+def embodiment_feature(table: list[Embodiment], cameras: list[list[str]]) -> dict:
+    """The LeRobot feature of `EMBODIMENT_COLUMN`, (1,) float32, carrying the table's specs and, per
+    entry, the mixture cameras that embodiment has."""
+    return {"dtype": "float32", "shape": (1,), "names": None, TABLE_KEY: [e.spec() for e in table],
+            CAMERAS_KEY: [list(c) for c in cameras]}
+
+
+def _embodiment_cameras(entry, features: dict, table: list[dict], where: str) -> list[list[str]] | None:
+    """The per-embodiment camera lists carried in the features, checked against the table and the
+    dataset's camera features; None when the mixture has none (every embodiment has every camera)."""
+    lists = entry.get(CAMERAS_KEY) if isinstance(entry, dict) else None
+    if lists is None:
+        return None
+    where = f"{where}['{CAMERAS_KEY}']"
+    known = [k for k, f in features.items() if isinstance(f, dict) and f.get("dtype") in ("video", "image")]
+    if not isinstance(lists, list) or len(lists) != len(table):
+        found = f"{len(lists)} entries" if isinstance(lists, list) else type(lists).__name__
+        raise ValueError(f"{where}: expected one camera list per embodiment {_names(table)}, found {found}")
+    for name, cameras in zip(_names(table), lists):
+        if not isinstance(cameras, list) or not cameras or any(c not in known for c in cameras):
+            raise ValueError(f"{where}: embodiment '{name}': expected a non-empty list among the dataset's cameras "
+                             f"{known}, found {cameras!r}")
+    return [list(c) for c in lists]
 
 
 def _table(specs, where: str) -> list[dict]:
@@ -60,19 +89,21 @@ def read_mixture_metadata(root: str | Path | None, features=()) -> dict | None:
     """The mixture metadata of a dataset root, None for a plain dataset.
 
     From `meta/vlact_mixture.json` when present, else the table carried in `features` (then
-    `sources` and `report` are None: see the module). A dataset with `observation.vlact_*`
-    columns and neither is refused, never trained as is.
+    `sources` and `report` are None: see the module). `embodiment_cameras` is read from
+    `features` (None for a mixture built before it was kept: every camera on every embodiment).
+    A dataset with `observation.vlact_*` columns and neither is refused, never trained as is.
     """
     if root is None:
         return None
     path = metadata_path(root)
     entry = features.get(EMBODIMENT_COLUMN) if isinstance(features, dict) else None
     carried = entry.get(TABLE_KEY) if isinstance(entry, dict) else None
-    where = f"dataset {root}: meta/info.json features['{EMBODIMENT_COLUMN}']['{TABLE_KEY}']"
-    carried = None if carried is None else _table(carried, where)
+    column = f"dataset {root}: meta/info.json features['{EMBODIMENT_COLUMN}']"
+    carried = None if carried is None else _table(carried, f"{column}['{TABLE_KEY}']")
+    cameras = None if carried is None else _embodiment_cameras(entry, features, carried, column)
     if not path.is_file():
         if carried is not None:
-            return {"embodiments": carried, "sources": None, "report": None,
+            return {"embodiments": carried, "embodiment_cameras": cameras, "sources": None, "report": None,
                     "report_of": f"none: an edited copy (lerobot-edit-dataset does not carry meta/{MIXTURE_FILE}, "
                                  f"which holds the original build's cleaning report)"}
         if has_mixture_columns(features):
@@ -87,6 +118,7 @@ def read_mixture_metadata(root: str | Path | None, features=()) -> dict | None:
         raise ValueError(f"dataset {root}: {MIXTURE_FILE} has the embodiment table {_names(data['embodiments'])} but "
                          f"meta/info.json (which the frames' ids index) has {_names(carried)}: the file belongs to "
                          f"another mixture; remove it or copy in this mixture's own")
+    data["embodiment_cameras"] = cameras
     return data
 
 

@@ -4,9 +4,9 @@ A per-frame weight needs every source's kept-frame count, so this pass covers al
 any shard is written. It reads only the action columns (vectorised per episode, `cleaning`). A
 source that keeps nothing or loses more than `max_discard` is an error naming it, raised here,
 before anything is written. The result is the *plan* (JSON, `plan.json` in the build folder):
-the mixture's features, per source its embodiment, gripper fit, frame weight and cameras, and the
-shards, groups of up to `shard_episodes` kept episodes of one source in dataset order. A shard
-recomputes its episodes' cleaning from the same action column and the stored gripper fit (the
+the mixture's features, per source its embodiment, gripper fit, frame weight, cameras and the
+mixture cameras it lacks (written as placeholder frames, see `format`), and the shards, groups of
+up to `shard_episodes` kept episodes of one source in dataset order. A shard recomputes its episodes' cleaning from the same action column and the stored gripper fit (the
 rules are deterministic) and writes the stored weight.
 
 `fingerprint` covers the plan, the sources' metadata files and data files (size, mtime) and the
@@ -112,18 +112,32 @@ def embodiment_table(cleaned: list[CleanedSource]) -> list[Embodiment]:
     return table
 
 
-def mixture_features(image_size: tuple[int, int], cameras: list[str], state_dim: int, table: list[Embodiment]) -> dict:
+def embodiment_cameras(spec: MixtureSpec, table: list[Embodiment]) -> list[list[str]]:
+    """Per table entry, the mixture cameras its sources map (the spec made them agree per embodiment)."""
+    by_embodiment = {s.embodiment: s.has_cameras(spec.cameras) for s in spec.sources}
+    return [by_embodiment[e] for e in table]
+
+
+def mixture_features(image_size: tuple[int, int], cameras: list[str], state_dim: int, table: list[Embodiment],
+                     has_cameras: list[list[str]]) -> dict:
     """The mixture's LeRobot features: cameras as video, the 20-dim action, padded state, the two VLAct columns
-    (the embodiment column's entry also holds the table, which LeRobot's dataset tools carry)."""
+    (the embodiment column's entry also holds the table and each entry's cameras, which LeRobot's dataset tools
+    carry)."""
     height, width = image_size
     features = {cam: {"dtype": "video", "shape": (height, width, 3), "names": ["height", "width", "channels"]}
                 for cam in cameras}
     features["action"] = {"dtype": "float32", "shape": (LAYOUT_DIM,), "names": None}
     if state_dim:
         features["observation.state"] = {"dtype": "float32", "shape": (state_dim,), "names": None}
-    features[EMBODIMENT_COLUMN] = embodiment_feature(table)
+    features[EMBODIMENT_COLUMN] = embodiment_feature(table, has_cameras)
     features[WEIGHT_COLUMN] = {"dtype": "float32", "shape": (1,), "names": None}
     return features
+
+
+def _camera_report(source, cameras: list[str]) -> dict:
+    """The report's lines on a source's cameras: the mixture cameras it has and those it lacks."""
+    has = source.has_cameras(cameras)
+    return {"cameras": has, "placeholder_cameras": [c for c in cameras if c not in has]}
 
 
 def _shards(index: int, episodes: list[dict], size: int) -> list[dict]:
@@ -150,6 +164,7 @@ def make_plan(spec: MixtureSpec, cleaned: list[CleanedSource], warnings: list[st
             "gripper": None if gripper is None else [gripper.fence_low, gripper.fence_high, gripper.open_value,
                                                     gripper.closed_value],
             "cameras": [asdict(camera) for camera in c.opened.cameras], "state_dim": c.opened.state_dim,
+            "placeholder_cameras": _camera_report(source, spec.cameras)["placeholder_cameras"],
         })
         shards.extend(_shards(index, c.episodes, spec.shard_episodes))
     state_dim = max(c.opened.state_dim for c in cleaned)
@@ -157,9 +172,10 @@ def make_plan(spec: MixtureSpec, cleaned: list[CleanedSource], warnings: list[st
         "version": PLAN_VERSION, "repo_id": spec.repo_id, "root": str(spec.root.absolute()),
         "fps": cleaned[0].opened.meta.fps,
         "image_size": list(spec.image_size), "chunk_size": spec.chunk_size, "cameras": spec.cameras,
-        "features": mixture_features(spec.image_size, spec.cameras, state_dim, table),
+        "features": mixture_features(spec.image_size, spec.cameras, state_dim, table, embodiment_cameras(spec, table)),
         "embodiments": [e.spec() for e in table], "sources": sources, "shards": shards,
-        "report": {c.opened.spec.repo_id: c.report for c in cleaned}, "warnings": warnings,
+        "report": {c.opened.spec.repo_id: {**c.report, **_camera_report(c.opened.spec, spec.cameras)} for c in cleaned},
+        "warnings": warnings,
         "versions": {name: version(name) for name in ("lerobot", "datatrove", "av")},
     }
     plan = json.loads(json.dumps(plan))  # tuples -> lists: the plan compares equal to its file

@@ -8,7 +8,8 @@ half-written shard is never used.
 Per episode: its parquet rows are read once (pyarrow, only that episode's row group); the action
 is cleaned and put in the layout, the state padded, the embodiment id and weight filled, all as
 whole-episode numpy arrays; each camera is decoded sequentially and encoded with LeRobot's recording
-settings, or its stream copied (`mixture_frames`); LeRobot's writer saves the episode (`mixture_encoder`).
+settings, or its stream copied (`mixture_frames`), and a mixture camera the source lacks is encoded
+from a constant placeholder frame (`format`); LeRobot's writer saves the episode (`mixture_encoder`).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from datatrove.pipeline.base import PipelineStep
 from lerobot_vlact.embodiments import Embodiment
 
 from .cleaning import GripperFit, clean_episode
-from .format import EMBODIMENT_COLUMN, WEIGHT_COLUMN
+from .format import EMBODIMENT_COLUMN, PLACEHOLDER_VALUE, WEIGHT_COLUMN
 from .frames import FrameError, copy_stream, image_frames, video_frames
 from .plan import read_plan
 from .sources import TargetStream, fetch_files, flat_column
@@ -154,7 +155,16 @@ def _episode_buffer(plan: dict, source: _Source, dataset, episode: dict, table) 
         buffer["observation.state"] = state
     for camera in source.cameras:
         buffer[camera["target"]] = [None] * n
+    for target in source.info["placeholder_cameras"]:
+        buffer[target] = [None] * n
     return buffer, counts
+
+
+def _placeholder_frames(length: int, size: tuple[int, int]):
+    """An absent camera's `length` frames: one constant frame (see `format.PLACEHOLDER_VALUE`)."""
+    frame = np.full((*size, 3), PLACEHOLDER_VALUE, dtype=np.uint8)
+    for _ in range(length):
+        yield frame
 
 
 def _write_episode(plan: dict, source: _Source, dataset, episode: dict, folder: Path, streams: dict) -> Counter:
@@ -177,13 +187,17 @@ def _write_episode(plan: dict, source: _Source, dataset, episode: dict, folder: 
                 continue
             shutil.rmtree(out.parent)
         encoded.append(camera)
+    encoded += [{"key": None, "target": target, "kind": "placeholder", "reuse": False}
+                for target in source.info["placeholder_cameras"]]
     timestamps = table.column("timestamp").to_numpy()
     where = f"{source.name} episode {index}"
 
     def frames(camera):
         key = camera["key"]
         try:
-            if camera["kind"] == "image":
+            if camera["kind"] == "placeholder":
+                yield from _placeholder_frames(episode["length"], size)
+            elif camera["kind"] == "image":
                 yield from image_frames(table.column(key).to_pylist(), size)
             else:
                 yield from video_frames(source.video_file(key, index), source.rows[index][f"videos/{key}/from_timestamp"],

@@ -24,6 +24,11 @@
         max_discard: 0.8            # optional, per source
         cameras: {observation.images.image: observation.images.cam0, observation.images.image2: observation.images.cam1}
 
+A source maps any non-empty subset of the mixture's `cameras` (ALOHA's one `top` camera beside
+LIBERO's two): a sample's prompt then holds only the images its robot has, and the columns of the
+cameras it lacks hold a constant placeholder frame (data/mixture/format.py). The cameras are
+recorded per embodiment, so two sources of one embodiment map the same mixture cameras.
+
 Every error names the file and the field (`sources[1].embodiment`), what was expected and what
 was found.
 """
@@ -51,12 +56,16 @@ class SourceSpec:
     embodiment: Embodiment  # with the source's own units / gripper range
     weight: float
     max_discard: float
-    cameras: dict[str, str]  # source camera key -> mixture camera key
+    cameras: dict[str, str]  # source camera key -> mixture camera key (a non-empty subset of the mixture's)
     fps: float | None = None  # the actions' control rate when the dataset's fps label is wrong
 
     @property
     def where(self) -> str:
         return f"sources[{self.index}] ({self.repo_id})"
+
+    def has_cameras(self, mixture_cameras: list[str]) -> list[str]:
+        """The mixture cameras this source maps, in the mixture's order (a non-empty subset)."""
+        return [c for c in mixture_cameras if c in self.cameras.values()]
 
 
 @dataclass(frozen=True)
@@ -109,15 +118,17 @@ def _source(entry, index: int, cameras: list[str], default_discard: float, where
     weight = entry.get("weight", 1.0)
     if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not weight > 0:
         raise ValueError(f"{field}.weight: expected a number > 0, found {weight!r}")
-    mapping = entry.get("cameras") or {}
-    if not isinstance(mapping, dict):
-        raise ValueError(f"{field}.cameras: expected a mapping source key -> mixture camera, found {mapping!r}")
+    mapping = entry.get("cameras")
+    if not isinstance(mapping, dict) or not mapping:
+        raise ValueError(f"{field}.cameras: expected a mapping of one or more source cameras to the mixture's "
+                         f"cameras {cameras}, found {mapping!r}")
     strays = sorted(t for t in mapping.values() if t not in cameras)
     if strays:
         raise KeyError(f"{field}.cameras: targets {strays} are not among the mixture's cameras {cameras}")
-    missing = sorted(set(cameras) - set(mapping.values()))
-    if missing:
-        raise KeyError(f"{field}.cameras: no source camera mapped to {missing}")
+    twice = sorted({t for t in mapping.values() if list(mapping.values()).count(t) > 1})
+    if twice:
+        raise KeyError(f"{field}.cameras: expected each mixture camera mapped at most once, found {twice} mapped "
+                       f"from {sorted(k for k, t in mapping.items() if t in twice)}")
     discard = _fraction(entry.get("max_discard", default_discard), f"{field}.max_discard")
     fps = entry.get("fps")
     if fps is not None and (isinstance(fps, bool) or not isinstance(fps, (int, float)) or not fps > 0):
@@ -181,6 +192,10 @@ def parse_mixture_spec(data, where: str = "mixture file") -> MixtureSpec:
         raise ValueError(f"{where}: 'sources': expected a non-empty list, found {entries!r}")
     default_discard = _fraction(data.get("max_discard", 0.5), f"{where}: 'max_discard'")
     sources = [_source(e, i, list(cameras), default_discard, where) for i, e in enumerate(entries)]
+    unmapped = [c for c in cameras if not any(c in s.cameras.values() for s in sources)]
+    if unmapped:
+        raise ValueError(f"{where}: 'cameras': expected each mixture camera mapped by at least one source, found "
+                         f"{unmapped} mapped by none (remove it from 'cameras' or map a source camera to it)")
     by_name: dict[str, SourceSpec] = {}
     for source in sources:
         first = by_name.setdefault(source.embodiment.name, source)
@@ -189,6 +204,13 @@ def parse_mixture_spec(data, where: str = "mixture file") -> MixtureSpec:
                 f"{where}: {first.where} and {source.where} both declare embodiment '{source.embodiment.name}' "
                 f"with different fields ({first.embodiment.spec()} vs {source.embodiment.spec()}); give one of them "
                 "its own embodiment (a file with another name)"
+            )
+        if first.has_cameras(cameras) != source.has_cameras(cameras):
+            raise ValueError(
+                f"{where}: {first.where} and {source.where} both declare embodiment '{source.embodiment.name}' "
+                f"with different cameras ({first.has_cameras(cameras)} vs {source.has_cameras(cameras)}): a "
+                "mixture records the cameras per embodiment; map the same mixture cameras in both or give one "
+                "of them its own embodiment (a file with another name)"
             )
     shard_episodes = _positive_int(data.get("shard_episodes", 64), f"{where}: 'shard_episodes'")
     return MixtureSpec(data["repo_id"], Path(data["root"]).expanduser(), (size[0], size[1]), chunk, list(cameras), sources,

@@ -166,10 +166,15 @@ class ActionLayout(nn.Module):
             reference = torch.where(self.acting_from_state & torch.isfinite(current), current, reference)[:, None, :]
         return self.transform.to_native(chunk, reference)
 
-    def prompt_names(self, batch: dict, batch_size: int) -> list[str]:
-        """Each sample's embodiment name for its prompt (host values only: no device sync)."""
+    def sample_embodiments(self, batch: dict, batch_size: int) -> list[int]:
+        """Each sample's index into the table, as host ints: a mixture frame's from the prompt step's
+        list (no device sync; a batch without it reads the column), else the acting embodiment."""
         if self.mode == "mixture" and EMBODIMENT_INDEX_KEY in batch:
-            return [self.names[int(i)] for i in batch[EMBODIMENT_INDEX_KEY]]
+            return [int(i) for i in batch[EMBODIMENT_INDEX_KEY]]
         if self.mode == "mixture" and EMBODIMENT_COLUMN in batch:
-            return [self.names[int(i)] for i in batch[EMBODIMENT_COLUMN].reshape(-1).tolist()]
-        return [self.names[self.acting_index or 0]] * batch_size
+            return [int(i) for i in batch[EMBODIMENT_COLUMN].reshape(-1).tolist()]
+        return [self.acting_index or 0] * batch_size
+
+    def prompt_names(self, batch: dict, batch_size: int) -> list[str]:
+        """Each sample's embodiment name for its prompt (host values only: see `sample_embodiments`)."""
+        return [self.names[i] for i in self.sample_embodiments(batch, batch_size)]

@@ -107,7 +107,8 @@ def _load_vlm(config: VLActConfig) -> Qwen3VLForConditionalGeneration:
 class QwenVLBackbone(nn.Module):
     """Wraps Qwen3-VL; `forward(images, prompts, n_queries)` -> (z, mask).
 
-    images: list over cameras of (B, 3, H, W) float tensors in [0, 1] at `config.image_size`.
+    images: list over cameras of (B, 3, H, W) float tensors in [0, 1] at `config.image_size`
+    (with `sample_cameras`, each sample's prompt holds only its own cameras' images).
     prompts: B strings (embodiment + instruction, from the prompt processor step).
     n_queries: action-query tokens appended after the prompt (0 for heads that read all of z).
     Returns z (B, L, D) and its attention mask (B, L), left-padded: the queries are z[:, -n_queries:].
@@ -158,9 +159,11 @@ class QwenVLBackbone(nn.Module):
             self._prompt_ids.popitem(last=False)
         return ids
 
-    def tokenize(self, prompts: list[str], n_cameras: int, n_queries: int) -> tuple[Tensor, Tensor]:
-        """Left-padded input ids and attention mask, (B, L) each, on the host."""
-        rows = [self._token_ids(p, n_cameras, n_queries) for p in prompts]
+    def tokenize(self, prompts: list[str], n_cameras: int | list[int], n_queries: int) -> tuple[Tensor, Tensor]:
+        """Left-padded input ids and attention mask, (B, L) each, on the host; `n_cameras`: the image
+        runs of every prompt, or per prompt."""
+        counts = [n_cameras] * len(prompts) if isinstance(n_cameras, int) else list(n_cameras)
+        rows = [self._token_ids(p, n, n_queries) for p, n in zip(prompts, counts, strict=True)]
         length = max(len(r) for r in rows)
         pad_id = self.tokenizer.pad_token_id if self.tokenizer.pad_token_id is not None else 0
         input_ids = torch.full((len(rows), length), pad_id, dtype=torch.long)
@@ -199,16 +202,22 @@ class QwenVLBackbone(nn.Module):
         out = self.vlm.model(input_ids=input_ids, attention_mask=mask, use_cache=False, **kwargs)
         return out.last_hidden_state
 
-    def forward(self, images: list[Tensor], prompts: list[str], n_queries: int,
-                queries: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    def forward(self, images: list[Tensor], prompts: list[str], n_queries: int, queries: Tensor | None = None,
+                sample_cameras: list[tuple[int, ...]] | None = None) -> tuple[Tensor, Tensor]:
         """queries: (n_queries, D) learned embeddings of the query positions, or None (placeholders).
+        sample_cameras: per sample, the indices into `images` of the cameras its prompt holds (a
+        mixture of robots with different cameras), or None: every sample holds every camera.
         Token ids, mask and rotary positions are made on the host and copied once, asynchronously."""
-        input_ids, mask = self.tokenize(prompts, len(images), n_queries)
-        positions = self.rope_positions(input_ids, mask, len(prompts) * len(images))
+        counts = [len(images)] * len(prompts) if sample_cameras is None else [len(c) for c in sample_cameras]
+        input_ids, mask = self.tokenize(prompts, counts, n_queries)
+        positions = self.rope_positions(input_ids, mask, sum(counts))
         device = images[0].device
         input_ids, mask, positions = (to_device(t, device) for t in (input_ids, mask, positions))
-        # (B, cams, 3, H, W) -> one image per (sample, camera), in prompt order.
-        stacked = torch.stack(images, dim=1).flatten(0, 1)
+        # one image per (sample, camera it holds), in prompt order: (B * cams, 3, H, W) when all hold all
+        if sample_cameras is None:
+            stacked = torch.stack(images, dim=1).flatten(0, 1)
+        else:
+            stacked = torch.stack([images[c][b] for b, cameras in enumerate(sample_cameras) for c in cameras])
         return self.run(input_ids, mask, stacked, queries, positions), mask
 
     def caption_loss(self, input_ids: Tensor, mask: Tensor, labels: Tensor, images: Tensor | None) -> Tensor:

@@ -32,6 +32,7 @@ from lerobot_vlact.prompt_text import format_prompt
 from .action_layout import ActionLayout, ActionTargets
 from .backbone import QwenVLBackbone
 from .base_flags import warn_unhonoured_flags
+from .camera_sets import CameraSets
 from .backbone_files import save_backbone_files
 from .compile import compile_policy
 from .configuration_vlact import VLActConfig
@@ -67,6 +68,8 @@ class VLActPolicy(PreTrainedPolicy):
             changes = report_inherited(config) + adopt_dataset(config, dataset_meta)
             log_changes(changes, config.pretrained_path or "scratch")
         self.layout = ActionLayout(config)
+        mixture_cameras = config.mixture_cameras if config.action_mode == "mixture" else None
+        self.camera_sets = CameraSets(config.camera_keys, self.layout.names, mixture_cameras)
         # LeRobot's `--eval_steps` on a held-out split: per-head metrics beside its eval_loss.
         self.held_out = HeldOutMetrics(config, dataset_stats, self.layout) if self.starts_training_run else None
         self.backbone = QwenVLBackbone(config)
@@ -156,16 +159,16 @@ class VLActPolicy(PreTrainedPolicy):
     def reset(self) -> None:
         self._action_queue: deque[Tensor] = deque(maxlen=self.config.n_action_steps)
 
-    def _cameras(self, batch: dict) -> list[Tensor]:
-        """The configured cameras' images, (B, 3, H, W) each; a missing one is named with what is there."""
-        missing = [key for key in self.config.camera_keys if key not in batch]
+    def _cameras(self, batch: dict, keys: list[str]) -> list[Tensor]:
+        """The images of the cameras `keys`, (B, 3, H, W) each; a missing one is named with what is there."""
+        missing = [key for key in keys if key not in batch]
         if missing:
             found = sorted(k for k in batch if k.startswith("observation.image"))
             raise KeyError(
                 f"camera '{missing[0]}': expected in the observation, found only {found}; "
                 "map your camera names with --rename_map"
             )
-        return [batch[key] if batch[key].ndim == 4 else batch[key].unsqueeze(0) for key in self.config.camera_keys]
+        return [batch[key] if batch[key].ndim == 4 else batch[key].unsqueeze(0) for key in keys]
 
     def _warn_unused_cameras(self, batch: dict) -> None:
         """Names the cameras of a training batch that the policy does not read (LeRobot keeps a
@@ -178,19 +181,21 @@ class VLActPolicy(PreTrainedPolicy):
                            "those names with --rename_map to train on them.", unused, list(self.config.camera_keys))
 
     def _encode(self, batch: dict) -> tuple[Tensor, Tensor]:
-        """The single backbone pass of a batch: z (B, L, D) and its mask (B, L)."""
+        """The single backbone pass of a batch: z (B, L, D) and its mask (B, L). Each sample's prompt
+        holds the images of its embodiment's cameras (`camera_sets`), chosen on the host."""
         if PROMPT_KEY not in batch:
             raise KeyError(f"'{PROMPT_KEY}': expected from VLAct's preprocessor, found keys {sorted(batch)}")
+        instructions = list(batch[PROMPT_KEY])
+        embodiments = self.layout.sample_embodiments(batch, len(instructions))
+        keys, per_sample = self.camera_sets.for_samples(embodiments)
         size = tuple(self.config.image_size)
         images = [
             image if tuple(image.shape[-2:]) == size
             else F.interpolate(image, size=size, mode="bilinear", antialias=True, align_corners=False)
-            for image in self._cameras(batch)
+            for image in self._cameras(batch, keys)
         ]
-        instructions = list(batch[PROMPT_KEY])
-        names = self.layout.prompt_names(batch, len(instructions))
-        prompts = [format_prompt(name, text) for name, text in zip(names, instructions)]
-        return self.backbone(images, prompts, self.n_queries, query_embeddings(self.heads))
+        prompts = [format_prompt(self.layout.names[e], text) for e, text in zip(embodiments, instructions)]
+        return self.backbone(images, prompts, self.n_queries, query_embeddings(self.heads), per_sample)
 
     def _head_inputs(self, batch: dict, embodiment_id: Tensor) -> HeadInputs:
         return HeadInputs(state=batch.get(OBS_STATE), embodiment_id=embodiment_id)
@@ -261,7 +266,8 @@ class VLActPolicy(PreTrainedPolicy):
         (B, T, A), the previous chunk's unexecuted actions as this method returned them, steers
         the Euler steps so that the first `inference_delay` actions follow it (see `rtc`).
         """
-        camera = self._cameras(batch)[0]
+        acting_cameras, _ = self.camera_sets.for_samples([self.layout.acting_index or 0])
+        camera = self._cameras(batch, acting_cameras)[0]
         device, batch_size = camera.device, camera.shape[0]
         name = self.config.active_inference_head
         head = self.heads[name]

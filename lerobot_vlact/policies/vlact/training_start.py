@@ -1,9 +1,9 @@
 """What the policy settles when a training run starts: LeRobot passes the dataset's metadata.
 
 The dataset, not the checkpoint, decides the data-dependent fields: the mixture's embodiment
-table (or none), the control rate, the state width, the native joint references (see
-`_adopt_joint_references`) and, when unset, the robot name (the dataset's `robot_type`: the one
-place it is adopted). A run started from a checkpoint with `--policy.path` also reports the
+table (or none) and each embodiment's cameras, the control rate, the state width, the native
+joint references (see `_adopt_joint_references`) and, when unset, the robot name (the dataset's
+`robot_type`: the one place it is adopted). A run started from a checkpoint with `--policy.path` also reports the
 pre-training settings it does not inherit (see `stage_policy`). Each change is one log line.
 """
 
@@ -38,6 +38,7 @@ def adopt_dataset(config, dataset_meta) -> list[str]:
         after = [e["name"] for e in table] if table else "none (a single-robot dataset)"
         changes.append(f"embodiment table {before} -> {after} (from the dataset)")
     config.mixture_sources = _mixture_sources(mixture)
+    changes += _adopt_mixture_cameras(config, mixture)
     robot_type = getattr(dataset_meta, "robot_type", None)
     if config.embodiment is None and robot_type:
         config.embodiment = str(robot_type)
@@ -60,6 +61,17 @@ def adopt_dataset(config, dataset_meta) -> list[str]:
             check_embodiment_ids(root, len(table))
     changes += _adopt_joint_references(config, dataset_meta, robot=config.action_layout and not table)
     return changes
+
+
+def _adopt_mixture_cameras(config, mixture: dict | None) -> list[str]:
+    """Per embodiment, the cameras a mixture's frames of that robot have (None: all, or no mixture);
+    a run on a mixture where some robot lacks a camera says which cameras each has."""
+    cameras = (mixture or {}).get("embodiment_cameras")
+    config.mixture_cameras = cameras
+    if cameras is None or len({tuple(c) for c in cameras}) == 1:  # every robot has every camera
+        return []
+    shown = ", ".join(f"{e['name']}: {c}" for e, c in zip(mixture["embodiments"], cameras))
+    return [f"cameras per embodiment (from the dataset; a prompt holds only its robot's): {shown}"]
 
 
 def _drop_mixture_columns(config) -> None:
