@@ -2,7 +2,8 @@
 # delta end-effector actions in metres / radians per step already (embodiment franka); LIBERO's
 # OSC commands need its units (embodiment franka_libero) and, for the LeRobot ports labelled
 # 10 fps, the 20 Hz rate of its controller; AgileX joints are radians. Dual-arm : single-arm
-# sampling mass 1 : 2. Each source needs repo_id and/or root.
+# sampling mass 1 : 2. Each source needs repo_id and/or root, and maps any non-empty subset of
+# `cameras` (a robot with one camera maps one; its samples' prompts then hold only that image).
 repo_id: local/vlact_mixture
 root: outputs/mixture
 image_size: [224, 224]

@@ -4,7 +4,8 @@ LeRobot 0.6.1 trains on exactly one dataset, so the mixture is one LeRobot v3 da
 `lerobot-train --policy.type=vlact` reads (format: `mixture_format`; input file: `mixture_spec`):
 - cameras renamed to the mixture's shared names, resized to `image_size` and stored as video,
   encoded by LeRobot's encoder with its recording defaults; a camera already at that size and
-  codec keeps its encoded stream (copied, never decoded);
+  codec keeps its encoded stream (copied, never decoded); a mixture camera a source lacks holds
+  a black placeholder frame, and the cameras each embodiment has are recorded;
 - `action` in the 20-dim layout, made by each source's embodiment transform (its fps, units and
   gripper range fitted per source) after the cleaning rules (`cleaning`);
 - `observation.state` zero-padded to the widest source; per-frame embodiment index and weight.

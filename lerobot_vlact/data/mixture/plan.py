@@ -6,8 +6,9 @@ source that keeps nothing or loses more than `max_discard` is an error naming it
 before anything is written. The result is the *plan* (JSON, `plan.json` in the build folder):
 the mixture's features, per source its embodiment, gripper fit, frame weight, cameras and the
 mixture cameras it lacks (written as placeholder frames, see `format`), and the shards, groups of
-up to `shard_episodes` kept episodes of one source in dataset order. A shard recomputes its episodes' cleaning from the same action column and the stored gripper fit (the
-rules are deterministic) and writes the stored weight.
+up to `shard_episodes` kept episodes of one source in dataset order. A shard recomputes its
+episodes' cleaning from the same action column and the stored gripper fit (the rules are
+deterministic) and writes the stored weight.
 
 `fingerprint` covers the plan, the sources' metadata files and data files (size, mtime) and the
 library versions: a build folder whose plan has another fingerprint is never resumed.
