@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from factories import TINY_HEADS, make_batch, make_config, make_policy, make_stats
+from factories import CAMERAS, TINY_HEADS, make_batch, make_config, make_policy, make_stats
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.embodiments import get_embodiment
@@ -75,12 +75,14 @@ def test_predict_action_chunk_has_no_host_sync_after_the_backbone(tiny_vlm, layo
         assert backbone_calls > 0  # the counter was live: transformers' Qwen3-VL pass does sync
 
 
-def test_a_training_step_reads_the_host_once_for_logging(tiny_vlm):
+@pytest.mark.parametrize("mixture_cameras", [None, [list(CAMERAS), [CAMERAS[0]]]], ids=["all-cameras", "per-embodiment"])
+def test_a_training_step_reads_the_host_once_for_logging(tiny_vlm, mixture_cameras):
     """Two embodiments, three heads, captions off: VLAct's own code asks the device for one read
-    per step (the logged per-head losses); what transformers' Qwen3-VL reads is reported."""
+    per step (the logged per-head losses); what transformers' Qwen3-VL reads is reported. With
+    per-embodiment cameras (the second robot has one), which images a prompt holds is host work."""
     torch.manual_seed(0)
     config = make_config(tiny_vlm, heads=list(HEAD_NAMES), mixture_embodiments=TABLE[:2], dataset_fps=20.0,
-                         **TINY_HEADS)
+                         mixture_cameras=mixture_cameras, **TINY_HEADS)
     config.output_features["action"] = type(config.output_features["action"])(config.output_features["action"].type, (20,))
     policy = VLActPolicy(config).train()
     stats = {**make_stats(), "action": {"mean": torch.zeros(20), "std": torch.ones(20)}}

@@ -19,7 +19,6 @@ from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.data.mixture.format import CAMERAS_KEY, EMBODIMENT_COLUMN, read_mixture_metadata
 from lerobot_vlact.data.mixture.spec import parse_mixture_spec
 from lerobot_vlact.embodiments import get_embodiment
-from lerobot_vlact.testing.host_syncs import HostSyncs
 
 CAM0, CAM1 = "observation.images.cam0", "observation.images.cam1"
 LIBERO_CAMERAS = {"observation.images.image": CAM0, "observation.images.image2": CAM1}
@@ -260,18 +259,6 @@ def test_the_absent_cameras_placeholder_never_reaches_the_backbone(tiny_vlm):
     assert torch.equal(first["z"], second["z"])
     only_aloha = recorded_passes(policy, pre(mixed_batch([1, 1])))[0]
     assert only_aloha["images"] == 2 and image_runs(only_aloha["ids"][0].tolist(), policy.backbone.vlm.config.image_token_id) == [4]
-
-
-def test_a_mixed_camera_training_step_reads_the_host_once_for_logging(tiny_vlm):
-    policy, pre = mixture_policy(tiny_vlm)
-    policy.train()
-    batch = pre(mixed_batch([0, 1]))  # the preprocessor runs on the host, before the device step
-    policy.forward(batch)[0].backward()  # warm-up
-    with HostSyncs() as syncs:
-        loss, _ = policy.forward(batch)
-        loss.backward()
-    ours = [(name, where) for name, where in syncs.calls if "/lerobot_vlact/" in where]
-    assert len(ours) == 1 and ours[0][0] == "tolist" and "modeling_vlact.py" in ours[0][1], ours
 
 
 def test_a_mixture_policy_acting_as_aloha_reads_only_the_aloha_camera(tiny_vlm):

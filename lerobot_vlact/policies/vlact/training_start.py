@@ -3,8 +3,9 @@
 The dataset, not the checkpoint, decides the data-dependent fields: the mixture's embodiment
 table (or none) and each embodiment's cameras, the control rate, the state width, the native
 joint references (see `_adopt_joint_references`) and, when unset, the robot name (the dataset's
-`robot_type`: the one place it is adopted). A run started from a checkpoint with `--policy.path` also reports the
-pre-training settings it does not inherit (see `stage_policy`). Each change is one log line.
+`robot_type`: the one place it is adopted). A run started from a checkpoint with `--policy.path`
+also reports the pre-training settings it does not inherit (see `stage_policy`). Each change is
+one log line.
 """
 
 from __future__ import annotations
