@@ -266,9 +266,14 @@ def test_a_mixture_policy_acting_as_aloha_reads_only_the_aloha_camera(tiny_vlm):
     obs = make_batch(batch_size=1, with_action=False)
     del obs[IMAGE2]
     passes, run_vlm = [], policy.backbone.run
-    policy.backbone.run = lambda ids, mask, images, *a, **k: passes.append(images.shape[0]) or run_vlm(ids, mask, images, *a, **k)
+
+    def counting(input_ids, mask, images, *args, **kwargs):
+        passes.append(images.shape[0])
+        return run_vlm(input_ids, mask, images, *args, **kwargs)
+
+    policy.backbone.run = counting
     chunk = policy.predict_action_chunk(pre(obs))
-    assert passes == [1] and tuple(chunk.shape) == (1, 4, 14)
+    assert passes == [1] and tuple(chunk.shape) == (1, 4, 14)  # one image, aloha's 14 native dims
     franka, pre = mixture_policy(tiny_vlm, acting="franka_libero")
     with pytest.raises(KeyError, match=r"camera 'observation.images.image2': expected in the observation"):
         franka.predict_action_chunk(pre(obs))
