@@ -171,6 +171,19 @@ def test_stock_lerobot_train_pretrains_on_the_two_and_one_camera_mixture(built, 
     config = json.loads((out / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
     assert config["mixture_cameras"] == [[CAM0, CAM1], [CAM0]]
 
+    # fine-tuning ALOHA alone from that checkpoint: the policy reads ALOHA's one camera, as in pre-training
+    tuned = tmp_path / "finetune_aloha"
+    log = run([str(BIN / "lerobot-train"), f"--policy.path={out / 'checkpoints' / 'last' / 'pretrained_model'}",
+               '--policy.heads=["oft"]', "--policy.reset_heads=true", "--dataset.repo_id=local/aloha",
+               f"--dataset.root={root.parent / 'aloha'}", '--rename_map={"observation.images.top": "observation.images.cam0"}',
+               f"--output_dir={tuned}", "--policy.push_to_hub=false", "--policy.device=cpu", "--steps=2", "--save_freq=2",
+               "--batch_size=2", "--num_workers=0", "--wandb.enable=false"])
+    assert (f"cameras ['{CAM1}'] dropped: 'aloha' had only ['{CAM0}'] in the checkpoint's mixture, which the policy "
+            "now reads") in log
+    config = json.loads((tuned / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
+    assert [k for k, f in config["input_features"].items() if f["type"] == "VISUAL"] == [CAM0]
+    assert config["embodiment_spec"]["name"] == "aloha" and config["mixture_cameras"] is None
+
 
 # ---- policy ----------------------------------------------------------------------------------------------------
 

@@ -39,11 +39,14 @@ def adopt_dataset(config, dataset_meta) -> list[str]:
         after = [e["name"] for e in table] if table else "none (a single-robot dataset)"
         changes.append(f"embodiment table {before} -> {after} (from the dataset)")
     config.mixture_sources = _mixture_sources(mixture)
+    pretrained_cameras = _cameras_by_embodiment(config)
     changes += _adopt_mixture_cameras(config, mixture)
     robot_type = getattr(dataset_meta, "robot_type", None)
     if config.embodiment is None and robot_type:
         config.embodiment = str(robot_type)
     changes += _adopt_embodiment(config, table)
+    if not table:
+        changes += _keep_robot_cameras(config, pretrained_cameras)
     config.use_layout_normalisation()
     fps = getattr(dataset_meta, "fps", None)
     if fps and config.dataset_fps not in (None, fps):
@@ -73,6 +76,27 @@ def _adopt_mixture_cameras(config, mixture: dict | None) -> list[str]:
         return []
     shown = ", ".join(f"{e['name']}: {c}" for e, c in zip(mixture["embodiments"], cameras))
     return [f"cameras per embodiment (from the dataset; a prompt holds only its robot's): {shown}"]
+
+
+def _cameras_by_embodiment(config) -> dict[str, list[str]]:
+    """The checkpoint's mixture cameras by embodiment name ({} when every robot had every camera)."""
+    if not config.mixture_embodiments or not config.mixture_cameras:
+        return {}
+    return {e["name"]: list(c) for e, c in zip(config.mixture_embodiments, config.mixture_cameras)}
+
+
+def _keep_robot_cameras(config, pretrained_cameras: dict[str, list[str]]) -> list[str]:
+    """Fine-tuning one robot of a mixture checkpoint whose frames of that robot had fewer cameras
+    (ALOHA's one view in a two-camera mixture): the policy reads that robot's cameras, as it did
+    in pre-training, instead of expecting a view the robot never had."""
+    acting = (config.embodiment_spec or {}).get("name")
+    cameras = pretrained_cameras.get(acting)
+    if cameras is None or set(cameras) >= set(config.camera_keys):
+        return []
+    dropped = [key for key in config.camera_keys if key not in cameras]
+    config.input_features = {k: f for k, f in config.input_features.items() if k not in dropped}
+    return [f"cameras {dropped} dropped: '{acting}' had only {cameras} in the checkpoint's mixture, which the policy "
+            "now reads (map the robot's cameras onto them with --rename_map)"]
 
 
 def _drop_mixture_columns(config) -> None:
