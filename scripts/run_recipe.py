@@ -23,11 +23,12 @@ REPO = Path(__file__).resolve().parents[1]
 HEADING = "## The recipe, step by step"
 TINY_BACKBONE = "outputs/demo/tiny_qwen3_vl"
 
-SCALES = {  # training steps, LIBERO episodes x frames, camera and backbone image sizes, eval episodes
-    "toy": dict(steps=300, finetune_steps=300, episodes=6, frames=280, size=128, policy_size=64, eval_episodes=3,
-                bimanual_frames=60),
+SCALES = {  # training steps, LIBERO episodes x frames, camera and backbone image sizes, eval episodes, ALOHA
+    # episodes recorded and steps per evaluated ALOHA episode (LeRobot's full episode is 400)
+    "toy": dict(steps=300, finetune_steps=600, episodes=6, frames=280, size=128, policy_size=64, eval_episodes=3,
+                aloha_episodes=2, aloha_eval_steps=400),
     "tiny": dict(steps=2, finetune_steps=2, episodes=2, frames=20, size=64, policy_size=32, eval_episodes=1,
-                 bimanual_frames=12),
+                 aloha_episodes=1, aloha_eval_steps=10),
 }
 
 
@@ -60,8 +61,8 @@ def scale_arguments(command: str, scale: dict) -> list[str]:
     if program == "vlact-record-libero-demo":
         return ["--episodes", str(scale["episodes"]), "--max-steps", str(scale["frames"]),
                 "--height", str(size), "--width", str(size)]
-    if program == "vlact-make-bimanual-demo":
-        return ["--frames", str(scale["bimanual_frames"])]
+    if program == "vlact-record-aloha-demo":
+        return ["--episodes", str(scale["aloha_episodes"])]
     if program == "lerobot-train" and "--resume=true" in command:
         return [f"--steps={steps + 2}", f"--save_freq={steps + 2}", "--log_freq=1"]
     if program == "lerobot-train" and "--policy.path=" in command:
@@ -71,11 +72,23 @@ def scale_arguments(command: str, scale: dict) -> list[str]:
         return [*heads, f"--policy.vlm_name_or_path={TINY_BACKBONE}", "--policy.caption_batch_size=2",
                 "--policy.caption_num_workers=0", f"--policy.scheduler_decay_steps={steps}", f"--steps={steps}",
                 f"--save_freq={steps}", f"--policy.image_size=[{scale['policy_size']},{scale['policy_size']}]"]
+    if program == "lerobot-eval" and "--env.type=aloha" in command:  # gym-aloha renders 480 x 640 whatever is asked
+        return ["--policy.device=cpu", f"--env.episode_length={scale['aloha_eval_steps']}", "--eval.n_episodes=1",
+                "--eval.batch_size=1"]
     if program == "lerobot-eval":
         return ["--policy.device=cpu", f"--env.observation_height={size}", f"--env.observation_width={size}",
                 f"--env.episode_length={scale['frames'] + 20}", f"--eval.n_episodes={scale['eval_episodes']}",
                 "--eval.batch_size=1"]
     return []
+
+
+def train_stage(command: str) -> str:
+    """A lerobot-train command's stage name (its log file and summary line)."""
+    if "--resume" in command:
+        return "resume"
+    if "--policy.path=" not in command:
+        return "pretrain"
+    return "finetune_lora" if "--peft." in command else "finetune_aloha" if "aloha_demo" in command else "finetune"
 
 
 def run_logged(command: str, workdir: Path, env: dict, log: Path) -> int:
@@ -102,15 +115,16 @@ def summary(workdir: Path, logs: list[Path]) -> list[str]:
         losses = re.findall(r"step:(\S+) .*? loss:([0-9.]+)", log.read_text())
         if losses:
             lines.append(f"{log.stem:<9} loss {losses[0][1]} (step {losses[0][0]}) -> {losses[-1][1]} (step {losses[-1][0]})")
-    for stage in ("pretrain", "finetune"):
+    for stage in ("pretrain", "finetune", "finetune_aloha"):
         checkpoint = workdir / f"outputs/demo/{stage}/checkpoints/last/pretrained_model"
         if checkpoint.exists():
             lines.append(f"{stage:<9} checkpoint {checkpoint.resolve()}")
-    evaluation = workdir / "outputs/demo/eval/eval_info.json"
-    if evaluation.is_file():
-        overall = json.loads(evaluation.read_text())["overall"]
-        lines.append(f"eval      {evaluation.resolve()}: success {overall.get('pc_success')}% over "
-                     f"{overall.get('n_episodes')} episodes")
+    for simulator, folder in (("LIBERO", "eval"), ("ALOHA", "eval_aloha")):
+        evaluation = workdir / f"outputs/demo/{folder}/eval_info.json"
+        if evaluation.is_file():
+            overall = json.loads(evaluation.read_text())["overall"]
+            lines.append(f"eval      {simulator} success {overall.get('pc_success')}% over {overall.get('n_episodes')} "
+                         f"episodes ({evaluation.resolve()})")
     return lines
 
 
@@ -129,8 +143,7 @@ def main(argv: list[str] | None = None) -> int:
         extra = " ".join(shlex.quote(a) for a in scale_arguments(command, scale))
         print(f"\n== [{number}/{len(commands)}] {command}" + (f"\n   + {extra}" if extra else ""), flush=True)
         started = time.time()
-        stage = {"lerobot-train": ("finetune_lora" if "--peft." in command else "finetune") if "--policy.path=" in command
-                 else "resume" if "--resume" in command else "pretrain"}.get(command.split()[0], command.split()[0])
+        stage = {"lerobot-train": train_stage(command)}.get(command.split()[0], command.split()[0])
         log = args.workdir / "outputs/demo/logs" / f"{number:02d}_{stage}.log"
         code = run_logged(f"{command} {extra}", args.workdir, env, log)
         if code != 0:

@@ -23,6 +23,8 @@ README = (REPO / "README.md").read_text()
 sys.path.insert(0, str(REPO / "scripts"))
 import run_recipe  # noqa: E402
 
+pytestmark = pytest.mark.timeout(2400)  # the first test that uses `demo` runs the whole tiny demo: two simulators
+
 
 def code_blocks() -> list[str]:
     return re.findall(r"```(\w*)\n(.*?)```", README, re.S)
@@ -44,7 +46,8 @@ def words(commands: list[str]) -> list[list[str]]:
 
 def test_the_runner_reads_the_readme_recipe_verbatim():
     recipe = words(readme_recipe())
-    assert len(recipe) == 9 and recipe[0][:2] == ["vlact-record-libero-demo", "outputs/demo/libero_demo"]
+    assert len(recipe) == 11 and recipe[0][:2] == ["vlact-record-libero-demo", "outputs/demo/libero_demo"]
+    assert recipe[1][:2] == ["vlact-record-aloha-demo", "outputs/demo/aloha_demo"]
     assert recipe[4][:4] == ["lerobot-train", "--policy.type=vlact", "--policy.heads=[oft,pi,gr00t]",
                              "--policy.freeze_vision_encoder=true"]  # a continued line joins the next
     assert recipe[4][-2:] == ["--output_dir=outputs/demo/pretrain", "--policy.push_to_hub=false"]
@@ -60,8 +63,9 @@ def test_the_readme_shows_only_the_two_commands_and_the_recipe():
     assert "bash scripts/test.sh" in (REPO / ".ci" / "run").read_text()
     recipe = readme_recipe()
     assert [c.split()[0] for c in recipe] == [
-        "vlact-record-libero-demo", "vlact-make-bimanual-demo", "vlact-make-demo-captions", "vlact-build-mixture",
-        "lerobot-train", "lerobot-train", "lerobot-train", "lerobot-train", "lerobot-eval"]
+        "vlact-record-libero-demo", "vlact-record-aloha-demo", "vlact-make-demo-captions", "vlact-build-mixture",
+        "lerobot-train", "lerobot-train", "lerobot-train", "lerobot-train", "lerobot-eval", "lerobot-train",
+        "lerobot-eval"]
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +91,9 @@ def test_demo_runs_every_recipe_command_and_prints_a_summary(demo):
     libero = report["local/libero_demo"]
     assert libero["frames_kept"] >= 0.9 * libero["frames"]  # the recording's own actions pass the rules
     summary = output.split("== summary")[1]
-    assert "local/libero_demo:" in summary and "local/bimanual_demo:" in summary and "success" in summary
+    assert "local/libero_demo:" in summary and "local/aloha_demo:" in summary
+    assert re.search(r"^eval +LIBERO success [0-9.]+% over 1 episodes", summary, re.M)
+    assert re.search(r"^eval +ALOHA success [0-9.]+% over 1 episodes", summary, re.M)
 
 
 @pytest.mark.subprocess
@@ -120,3 +126,22 @@ def test_demo_fine_tuning_takes_the_papers_defaults_and_says_so(demo):
     evaluation = json.loads((demo / "outputs/demo/eval/eval_info.json").read_text())
     assert evaluation["overall"]["n_episodes"] == run_recipe.SCALES["tiny"]["eval_episodes"]
     assert acting_heads((demo / "outputs" / "demo" / "logs" / "09_lerobot-eval.log").read_text()) == ["oft"]
+
+
+@pytest.mark.subprocess
+def test_demo_pretrains_on_both_simulators_and_acts_in_aloha_with_its_one_camera(demo):
+    from lerobot_vlact import VLActPolicy
+
+    logs = demo / "outputs" / "demo" / "logs"
+    pretrain = (logs / "05_pretrain.log").read_text()
+    assert ("cameras per embodiment (from the dataset; a prompt holds only its robot's): franka_libero: "
+            "['observation.images.cam0', 'observation.images.cam1'], aloha: ['observation.images.cam0']") in pretrain
+    tuned_log = (logs / "10_finetune_aloha.log").read_text()
+    assert "cameras ['observation.images.cam1'] dropped: 'aloha' had only ['observation.images.cam0']" in tuned_log
+    tuned = VLActPolicy.from_pretrained(demo / "outputs/demo/finetune_aloha/checkpoints/last/pretrained_model")
+    assert tuned.layout.acting.name == "aloha" and tuned.config.camera_keys == ["observation.images.cam0"]
+    assert tuned.heads["oft"].state_in.weight.shape[-1] == 14  # ALOHA's joint state
+    evaluation = json.loads((demo / "outputs/demo/eval_aloha/eval_info.json").read_text())
+    assert evaluation["overall"]["n_episodes"] == 1
+    eval_log = (logs / "11_lerobot-eval.log").read_text()
+    assert acting_heads(eval_log) == ["oft"]
