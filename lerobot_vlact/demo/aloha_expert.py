@@ -33,6 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lerobot_vlact.demo.peg_servo import PegServo
+
 HORIZON = 400  # steps: 8 s at 50 Hz, LeRobot's AlohaEnv.episode_length
 MEET_CUBE = np.array([0.0, 0.5, 0.25])  # metres, world frame: where the cube changes hands
 MEET_PEG = np.array([0.0, 0.5, 0.15])  # where peg and socket meet
@@ -143,12 +145,13 @@ def plan_handover(left: list, cube_xyz) -> list:
 
 ALIGN = 290  # step: both objects held apart at the meeting point; the peg is aimed from here on
 PEG_GRASP_Z, SOCKET_GRASP_Z = -0.04, -0.01  # metres from the sampled (pre-settling) object pose
-PEG_INTO_SOCKET = 0.085  # metres, peg centre - socket centre along x at the end: the pin is at 0.10
+INSERTION_WELD_SOLIMP = (0.9, 0.95, 0.001)  # the mocap welds' impedance (gym-aloha's: .25 .25 .001)
+ROLL_LIMIT = 0.5  # radians: the forearm roll's range in the insertion's end-effector run
 
 
 def plan_insertion(peg_xyz, socket_xyz, left0, right0) -> tuple[list, list]:
     """Left arm grasps the socket, right arm the peg (both from above), both lift them to either
-    side of the meeting point; the peg's approach is planned at ALIGN (`plan_insertion_push`)."""
+    side of the meeting point; from ALIGN `peg_servo.PegServo` aims the peg."""
     pick_left = _quat([0, 1, 0], 60, left0[3:])
     pick_right = _quat([0, 1, 0], -60, right0[3:])
     socket_grasp, peg_grasp = socket_xyz + [0, 0, SOCKET_GRASP_Z], peg_xyz + [0, 0, PEG_GRASP_Z]
@@ -165,17 +168,6 @@ def plan_insertion(peg_xyz, socket_xyz, left0, right0) -> tuple[list, list]:
              (270, MEET_PEG + [0.1, 0, PEG_LIFT], pick_right, CLOSED),
              (ALIGN, MEET_PEG + [0.1, 0, PEG_LIFT], pick_right, CLOSED)]
     return left, right
-
-
-def plan_insertion_push(right: list, t: int, peg_xyz, socket_xyz, final: bool) -> list:
-    """The right arm's plan from step t, moving the mocap by the peg's offset from where it should
-    be: in line with the socket 0.05 m out (not `final`), or pushed in (`final`)."""
-    here = at_step(right, t)
-    goal = np.asarray(socket_xyz) + [PEG_INTO_SOCKET if final else PEG_INTO_SOCKET + 0.05, 0, 0]
-    target = here[:3] + goal - np.asarray(peg_xyz)
-    kept = [w for w in right if w[0] < t]
-    return kept + [(t, here[:3], here[3:7], CLOSED), (t + 30 if not final else t + 50, target, here[3:7], CLOSED),
-                   (HORIZON, target, here[3:7], CLOSED)]
 
 
 def at_step(plan: list, t: int) -> np.ndarray:
@@ -233,6 +225,16 @@ def _weld_mocap_poses(physics) -> tuple[np.ndarray, np.ndarray]:
     return poses[0], poses[1]
 
 
+def _hold_insertion_wrists(model) -> None:
+    """Stiffen both mocap welds and narrow both forearm rolls in an end-effector model. With
+    gym-aloha's soft welds the joints' friction leaves the grippers tens of degrees off their
+    mocap's orientation while they move, and the right arm's forearm roll and wrist rotate wind
+    up against each other (to about +-2 rad, the joint limit with a stiffer weld), tilting the peg."""
+    model.eq_solimp[:, :3] = INSERTION_WELD_SOLIMP
+    for side in ("left", "right"):
+        model.jnt_range[model.name2id(f"vx300s_{side}/forearm_roll", "joint")] = (-ROLL_LIMIT, ROLL_LIMIT)
+
+
 def _environment(xml: str, task) -> object:
     from dm_control import mujoco
     from dm_control.rl import control
@@ -256,6 +258,8 @@ def joint_trajectory(task: AlohaTask, seed: int, horizon: int = HORIZON) -> tupl
     else:
         env = _environment("bimanual_viperx_end_effector_insertion.xml",
                            _headless(ee.InsertionEndEffectorTask)(task.object_joints, pose))
+    if task.name == "insertion":
+        _hold_insertion_wrists(env.physics.model)
     env.reset()
     left0, right0 = _weld_mocap_poses(env.physics)
     if task.name == "transfer_cube":
@@ -263,14 +267,15 @@ def joint_trajectory(task: AlohaTask, seed: int, horizon: int = HORIZON) -> tupl
         left, right = plan_transfer_cube(pose[:3], left0, right0, yaw)
     else:
         left, right = plan_insertion(pose[:3], pose[7:10], left0, right0)
-    actions, best = np.zeros((horizon, 14)), 0.0
+    actions, best, servo = np.zeros((horizon, 14)), 0.0, None
     for t in range(horizon):
         if task.name == "transfer_cube" and t == HANDOVER:
             left = plan_handover(left, env.physics.named.data.qpos[task.object_joints[0]][:3])
-        if task.name == "insertion" and t in (ALIGN, ALIGN + 40):
-            xyz = [env.physics.named.data.xpos[body].copy() for body in ("peg", "socket")]
-            right = plan_insertion_push(right, t, xyz[0], xyz[1], final=t > ALIGN)
-        step = env.step(np.concatenate([at_step(left, t), at_step(right, t)]))
+        command = np.concatenate([at_step(left, t), at_step(right, t)])
+        if task.name == "insertion" and t >= ALIGN:
+            servo = servo or PegServo(command[8:15])
+            command[8:15] = servo.step(env.physics)
+        step = env.step(command)
         best = max(best, float(step.reward))
         actions[t] = step.observation["qpos"]
         ctrl = step.observation["gripper_ctrl"]
