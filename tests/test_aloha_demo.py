@@ -109,6 +109,19 @@ def test_stock_lerobot_eval_runs_the_restored_policy_in_aloha(trained_on_aloha, 
     assert info["overall"]["n_episodes"] == 1
 
 
+@pytest.mark.aloha
+@pytest.mark.timeout(600)
+def test_the_insertion_expert_puts_the_peg_on_the_pin_in_the_joint_replay():
+    """Seeds 0 and 4 stopped at reward 2 before the peg was aimed closed-loop (2026-12-17)."""
+    from lerobot_vlact.demo.aloha_expert import get_task, joint_trajectory, replay_max_reward
+
+    task = get_task("insertion")
+    for seed in (0, 4):
+        actions, _ = joint_trajectory(task, seed)
+        assert actions.shape == (400, 14)
+        assert replay_max_reward(task, seed, actions) == 4.0  # gym-aloha's "pin touched"
+
+
 def test_the_recorder_refuses_a_bad_task_and_a_folder_in_use(tmp_path, capsys):
     from lerobot_vlact.demo.record_aloha_demo import main
 

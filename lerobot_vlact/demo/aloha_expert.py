@@ -8,20 +8,22 @@ here on gym-aloha 0.1.5's own task classes:
    env samples for the same seed (``gym_aloha.utils.sample_box_pose`` / ``sample_insertion_pose``,
    as ``gym_aloha.env.AlohaEnv.reset(seed)`` does). Each gripper's mocap body follows a piecewise
    linear waypoint plan; the arm follows its mocap through a weld. Most waypoints come from the
-   initial pose; two are planned from the simulator during the episode: the left gripper's
-   handover target from where the right arm holds the cube (step ``HANDOVER``), and the peg's push
-   from the measured peg and socket positions (steps ``ALIGN``, ``ALIGN + 40``).
+   initial pose; the left gripper's handover target is planned from where the right arm holds the
+   cube (step ``HANDOVER``), and from step ``ALIGN`` the right mocap aims the peg at the socket
+   closed-loop from both objects' measured poses (``peg_servo.PegServo``). For insertion the welds
+   are stiffer and the forearm rolls narrower than gym-aloha's (``_hold_insertion_wrists``).
 2. After every control step (``DT`` = 0.02 s, 50 Hz) the 14 joint values are read: left 6 joints
    (radians), left gripper, right 6 joints, right gripper. Each gripper value is the *commanded*
    normalised finger position (0 closed, 1 open; ``normalize_puppet_gripper_position`` of the
    finger control), not the measured one, so a gripper that holds an object still squeezes it.
-3. That (T, 14) trajectory is the joint-space action sequence: ``gym_aloha.tasks.sim`` takes the
-   same 14 values as position targets (``BimanualViperXTask.before_step``).
+3. That (T, 14) trajectory, replayed once in the joint-space task (``gym_aloha.tasks.sim`` takes
+   the same 14 values as position targets, ``BimanualViperXTask.before_step``), has each arm
+   target moved by what the replay fell short of it (``corrected_for_tracking``): the action sequence.
 
-``joint_trajectory(task, seed)`` runs steps 1-2 without rendering (a few seconds);
+``joint_trajectory(task, seed)`` runs steps 1-3 without rendering (a few seconds);
 ``replay_max_reward`` replays the result in the joint-space task without rendering. Measure the
-expert with ``python -m lerobot_vlact.demo.aloha_expert --task transfer_cube --episodes 20``
-(2026-12-17, seeds 0-19: transfer_cube 20/20 joint replays reach reward 4, insertion 3/20).
+expert with ``python -m lerobot_vlact.demo.aloha_expert --task insertion --episodes 40``
+(2026-12-17, seeds 0-39: insertion 40/40 joint replays reach reward 4, transfer_cube TC/40).
 """
 
 from __future__ import annotations
@@ -144,7 +146,7 @@ def plan_handover(left: list, cube_xyz) -> list:
 
 
 ALIGN = 290  # step: both objects held apart at the meeting point; the peg is aimed from here on
-PEG_GRASP_Z, SOCKET_GRASP_Z = -0.04, -0.01  # metres from the sampled (pre-settling) object pose
+PEG_GRASP_Z, SOCKET_GRASP_Z = -0.03, -0.01  # metres from the sampled (pre-settling) object pose
 INSERTION_WELD_SOLIMP = (0.9, 0.95, 0.001)  # the mocap welds' impedance (gym-aloha's: .25 .25 .001)
 ROLL_LIMIT = 0.5  # radians: the forearm roll's range in the insertion's end-effector run
 
@@ -281,12 +283,14 @@ def joint_trajectory(task: AlohaTask, seed: int, horizon: int = HORIZON) -> tupl
         ctrl = step.observation["gripper_ctrl"]
         actions[t, 6] = normalize_puppet_gripper_position(ctrl[0])
         actions[t, 13] = normalize_puppet_gripper_position(ctrl[2])
-    return actions, best
+    return corrected_for_tracking(task, seed, actions), best
 
 
-def replay_max_reward(task: AlohaTask, seed: int, actions: np.ndarray) -> float:
-    """Max reward of `actions` replayed in gym-aloha's joint-space task from the seed's object
-    pose, without rendering (the physics of LeRobot's env, whose episode ends at reward 4)."""
+ARM_JOINTS = [0, 1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 12]  # the 14 values' arm joints (not grippers)
+
+
+def _joint_env(task: AlohaTask, seed: int):
+    """gym-aloha's joint-space task from the seed's object pose, observing only qpos (14,)."""
     from gym_aloha.tasks import sim
 
     cls = {"transfer_cube": sim.TransferCubeTask, "insertion": sim.InsertionTask}[task.name]
@@ -298,7 +302,25 @@ def replay_max_reward(task: AlohaTask, seed: int, actions: np.ndarray) -> float:
     sim.BOX_POSE[0] = object_pose(task, seed)  # gym-aloha's own channel for the reset pose
     env = _environment(f"bimanual_viperx_{task.name}.xml", Headless())
     env.reset()
-    best = 0.0
+    return env
+
+
+def corrected_for_tracking(task: AlohaTask, seed: int, recorded: np.ndarray) -> np.ndarray:
+    """`recorded` (T, 14) with each arm target moved by what the joint-space task's position
+    servos fell short of it in one replay (their gravity sag and friction, up to ~0.05 rad), so
+    that a replay of the result follows the end-effector run's joints."""
+    env, reached = _joint_env(task, seed), np.zeros_like(recorded)
+    for t, action in enumerate(recorded):
+        reached[t] = env.step(action).observation["qpos"]
+    actions = recorded.copy()
+    actions[:, ARM_JOINTS] += recorded[:, ARM_JOINTS] - reached[:, ARM_JOINTS]
+    return actions
+
+
+def replay_max_reward(task: AlohaTask, seed: int, actions: np.ndarray) -> float:
+    """Max reward of `actions` replayed in gym-aloha's joint-space task from the seed's object
+    pose, without rendering (the physics of LeRobot's env, whose episode ends at reward 4)."""
+    env, best = _joint_env(task, seed), 0.0
     for action in actions:
         best = max(best, float(env.step(action).reward))
         if best == env.task.max_reward:
