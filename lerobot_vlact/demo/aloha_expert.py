@@ -23,7 +23,7 @@ here on gym-aloha 0.1.5's own task classes:
 ``joint_trajectory(task, seed)`` runs steps 1-3 without rendering (a few seconds);
 ``replay_max_reward`` replays the result in the joint-space task without rendering. Measure the
 expert with ``python -m lerobot_vlact.demo.aloha_expert --task insertion --episodes 40``
-(2026-12-17, seeds 0-39: insertion 40/40 joint replays reach reward 4, transfer_cube TC/40).
+(2026-12-17, seeds 0-39: insertion 40/40 joint replays reach reward 4, transfer_cube 40/40).
 """
 
 from __future__ import annotations
