@@ -248,8 +248,8 @@ def _environment(xml: str, task) -> object:
 
 
 def joint_trajectory(task: AlohaTask, seed: int, horizon: int = HORIZON) -> tuple[np.ndarray, float]:
-    """The expert's joint-space actions (horizon, 14) for `seed`, and the end-effector episode's
-    max reward (4 = the task's max for both tasks)."""
+    """The expert's joint-space actions (horizon, 14) for `seed` (the end-effector run's joints,
+    `corrected_for_tracking`), and the end-effector episode's max reward (4 = both tasks' max)."""
     from gym_aloha.constants import normalize_puppet_gripper_position
     from gym_aloha.tasks import sim_end_effector as ee
 
@@ -307,7 +307,7 @@ def _joint_env(task: AlohaTask, seed: int):
 
 def corrected_for_tracking(task: AlohaTask, seed: int, recorded: np.ndarray) -> np.ndarray:
     """`recorded` (T, 14) with each arm target moved by what the joint-space task's position
-    servos fell short of it in one replay (their gravity sag and friction, up to ~0.05 rad), so
+    servos fell short of it in one replay (gravity sag and friction, a few hundredths of a rad), so
     that a replay of the result follows the end-effector run's joints."""
     env, reached = _joint_env(task, seed), np.zeros_like(recorded)
     for t, action in enumerate(recorded):
