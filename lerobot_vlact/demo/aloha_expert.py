@@ -8,20 +8,22 @@ here on gym-aloha 0.1.5's own task classes:
    env samples for the same seed (``gym_aloha.utils.sample_box_pose`` / ``sample_insertion_pose``,
    as ``gym_aloha.env.AlohaEnv.reset(seed)`` does). Each gripper's mocap body follows a piecewise
    linear waypoint plan; the arm follows its mocap through a weld. Most waypoints come from the
-   initial pose; two are planned from the simulator during the episode: the left gripper's
-   handover target from where the right arm holds the cube (step ``HANDOVER``), and the peg's push
-   from the measured peg and socket positions (steps ``ALIGN``, ``ALIGN + 40``).
+   initial pose; the left gripper's handover target is planned from where the right arm holds the
+   cube (step ``HANDOVER``), and from step ``ALIGN`` the right mocap aims the peg at the socket
+   closed-loop from both objects' measured poses (``peg_servo.PegServo``). For insertion the welds
+   are stiffer and the forearm rolls narrower than gym-aloha's (``_hold_insertion_wrists``).
 2. After every control step (``DT`` = 0.02 s, 50 Hz) the 14 joint values are read: left 6 joints
    (radians), left gripper, right 6 joints, right gripper. Each gripper value is the *commanded*
    normalised finger position (0 closed, 1 open; ``normalize_puppet_gripper_position`` of the
    finger control), not the measured one, so a gripper that holds an object still squeezes it.
-3. That (T, 14) trajectory is the joint-space action sequence: ``gym_aloha.tasks.sim`` takes the
-   same 14 values as position targets (``BimanualViperXTask.before_step``).
+3. That (T, 14) trajectory, replayed once in the joint-space task (``gym_aloha.tasks.sim`` takes
+   the same 14 values as position targets, ``BimanualViperXTask.before_step``), has each arm
+   target moved by what the replay fell short of it (``corrected_for_tracking``): the action sequence.
 
-``joint_trajectory(task, seed)`` runs steps 1-2 without rendering (a few seconds);
+``joint_trajectory(task, seed)`` runs steps 1-3 without rendering (a few seconds);
 ``replay_max_reward`` replays the result in the joint-space task without rendering. Measure the
-expert with ``python -m lerobot_vlact.demo.aloha_expert --task transfer_cube --episodes 20``
-(2026-12-17, seeds 0-19: transfer_cube 20/20 joint replays reach reward 4, insertion 3/20).
+expert with ``python -m lerobot_vlact.demo.aloha_expert --task insertion --episodes 40``
+(2026-12-17, seeds 0-39: insertion 40/40 joint replays reach reward 4, transfer_cube 40/40).
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ import sys
 from dataclasses import dataclass
 
 import numpy as np
+
+from lerobot_vlact.demo.peg_servo import PegServo
 
 HORIZON = 400  # steps: 8 s at 50 Hz, LeRobot's AlohaEnv.episode_length
 MEET_CUBE = np.array([0.0, 0.5, 0.25])  # metres, world frame: where the cube changes hands
@@ -142,13 +146,14 @@ def plan_handover(left: list, cube_xyz) -> list:
 
 
 ALIGN = 290  # step: both objects held apart at the meeting point; the peg is aimed from here on
-PEG_GRASP_Z, SOCKET_GRASP_Z = -0.04, -0.01  # metres from the sampled (pre-settling) object pose
-PEG_INTO_SOCKET = 0.085  # metres, peg centre - socket centre along x at the end: the pin is at 0.10
+PEG_GRASP_Z, SOCKET_GRASP_Z = -0.03, -0.01  # metres from the sampled (pre-settling) object pose
+INSERTION_WELD_SOLIMP = (0.9, 0.95, 0.001)  # the mocap welds' impedance (gym-aloha's: .25 .25 .001)
+ROLL_LIMIT = 0.5  # radians: the forearm roll's range in the insertion's end-effector run
 
 
 def plan_insertion(peg_xyz, socket_xyz, left0, right0) -> tuple[list, list]:
     """Left arm grasps the socket, right arm the peg (both from above), both lift them to either
-    side of the meeting point; the peg's approach is planned at ALIGN (`plan_insertion_push`)."""
+    side of the meeting point; from ALIGN `peg_servo.PegServo` aims the peg."""
     pick_left = _quat([0, 1, 0], 60, left0[3:])
     pick_right = _quat([0, 1, 0], -60, right0[3:])
     socket_grasp, peg_grasp = socket_xyz + [0, 0, SOCKET_GRASP_Z], peg_xyz + [0, 0, PEG_GRASP_Z]
@@ -165,17 +170,6 @@ def plan_insertion(peg_xyz, socket_xyz, left0, right0) -> tuple[list, list]:
              (270, MEET_PEG + [0.1, 0, PEG_LIFT], pick_right, CLOSED),
              (ALIGN, MEET_PEG + [0.1, 0, PEG_LIFT], pick_right, CLOSED)]
     return left, right
-
-
-def plan_insertion_push(right: list, t: int, peg_xyz, socket_xyz, final: bool) -> list:
-    """The right arm's plan from step t, moving the mocap by the peg's offset from where it should
-    be: in line with the socket 0.05 m out (not `final`), or pushed in (`final`)."""
-    here = at_step(right, t)
-    goal = np.asarray(socket_xyz) + [PEG_INTO_SOCKET if final else PEG_INTO_SOCKET + 0.05, 0, 0]
-    target = here[:3] + goal - np.asarray(peg_xyz)
-    kept = [w for w in right if w[0] < t]
-    return kept + [(t, here[:3], here[3:7], CLOSED), (t + 30 if not final else t + 50, target, here[3:7], CLOSED),
-                   (HORIZON, target, here[3:7], CLOSED)]
 
 
 def at_step(plan: list, t: int) -> np.ndarray:
@@ -233,6 +227,16 @@ def _weld_mocap_poses(physics) -> tuple[np.ndarray, np.ndarray]:
     return poses[0], poses[1]
 
 
+def _hold_insertion_wrists(model) -> None:
+    """Stiffen both mocap welds and narrow both forearm rolls in an end-effector model. With
+    gym-aloha's soft welds the joints' friction leaves the grippers tens of degrees off their
+    mocap's orientation while they move, and the right arm's forearm roll and wrist rotate wind
+    up against each other (to about +-2 rad, the joint limit with a stiffer weld), tilting the peg."""
+    model.eq_solimp[:, :3] = INSERTION_WELD_SOLIMP
+    for side in ("left", "right"):
+        model.jnt_range[model.name2id(f"vx300s_{side}/forearm_roll", "joint")] = (-ROLL_LIMIT, ROLL_LIMIT)
+
+
 def _environment(xml: str, task) -> object:
     from dm_control import mujoco
     from dm_control.rl import control
@@ -244,8 +248,8 @@ def _environment(xml: str, task) -> object:
 
 
 def joint_trajectory(task: AlohaTask, seed: int, horizon: int = HORIZON) -> tuple[np.ndarray, float]:
-    """The expert's joint-space actions (horizon, 14) for `seed`, and the end-effector episode's
-    max reward (4 = the task's max for both tasks)."""
+    """The expert's joint-space actions (horizon, 14) for `seed` (the end-effector run's joints,
+    `corrected_for_tracking`), and the end-effector episode's max reward (4 = both tasks' max)."""
     from gym_aloha.constants import normalize_puppet_gripper_position
     from gym_aloha.tasks import sim_end_effector as ee
 
@@ -256,6 +260,8 @@ def joint_trajectory(task: AlohaTask, seed: int, horizon: int = HORIZON) -> tupl
     else:
         env = _environment("bimanual_viperx_end_effector_insertion.xml",
                            _headless(ee.InsertionEndEffectorTask)(task.object_joints, pose))
+    if task.name == "insertion":
+        _hold_insertion_wrists(env.physics.model)
     env.reset()
     left0, right0 = _weld_mocap_poses(env.physics)
     if task.name == "transfer_cube":
@@ -263,25 +269,28 @@ def joint_trajectory(task: AlohaTask, seed: int, horizon: int = HORIZON) -> tupl
         left, right = plan_transfer_cube(pose[:3], left0, right0, yaw)
     else:
         left, right = plan_insertion(pose[:3], pose[7:10], left0, right0)
-    actions, best = np.zeros((horizon, 14)), 0.0
+    actions, best, servo = np.zeros((horizon, 14)), 0.0, None
     for t in range(horizon):
         if task.name == "transfer_cube" and t == HANDOVER:
             left = plan_handover(left, env.physics.named.data.qpos[task.object_joints[0]][:3])
-        if task.name == "insertion" and t in (ALIGN, ALIGN + 40):
-            xyz = [env.physics.named.data.xpos[body].copy() for body in ("peg", "socket")]
-            right = plan_insertion_push(right, t, xyz[0], xyz[1], final=t > ALIGN)
-        step = env.step(np.concatenate([at_step(left, t), at_step(right, t)]))
+        command = np.concatenate([at_step(left, t), at_step(right, t)])
+        if task.name == "insertion" and t >= ALIGN:
+            servo = servo or PegServo(command[8:15])
+            command[8:15] = servo.step(env.physics)
+        step = env.step(command)
         best = max(best, float(step.reward))
         actions[t] = step.observation["qpos"]
         ctrl = step.observation["gripper_ctrl"]
         actions[t, 6] = normalize_puppet_gripper_position(ctrl[0])
         actions[t, 13] = normalize_puppet_gripper_position(ctrl[2])
-    return actions, best
+    return corrected_for_tracking(task, seed, actions), best
 
 
-def replay_max_reward(task: AlohaTask, seed: int, actions: np.ndarray) -> float:
-    """Max reward of `actions` replayed in gym-aloha's joint-space task from the seed's object
-    pose, without rendering (the physics of LeRobot's env, whose episode ends at reward 4)."""
+ARM_JOINTS = [0, 1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 12]  # the 14 values' arm joints (not grippers)
+
+
+def _joint_env(task: AlohaTask, seed: int):
+    """gym-aloha's joint-space task from the seed's object pose, observing only qpos (14,)."""
     from gym_aloha.tasks import sim
 
     cls = {"transfer_cube": sim.TransferCubeTask, "insertion": sim.InsertionTask}[task.name]
@@ -293,7 +302,25 @@ def replay_max_reward(task: AlohaTask, seed: int, actions: np.ndarray) -> float:
     sim.BOX_POSE[0] = object_pose(task, seed)  # gym-aloha's own channel for the reset pose
     env = _environment(f"bimanual_viperx_{task.name}.xml", Headless())
     env.reset()
-    best = 0.0
+    return env
+
+
+def corrected_for_tracking(task: AlohaTask, seed: int, recorded: np.ndarray) -> np.ndarray:
+    """`recorded` (T, 14) with each arm target moved by what the joint-space task's position
+    servos fell short of it in one replay (gravity sag and friction, a few hundredths of a rad), so
+    that a replay of the result follows the end-effector run's joints."""
+    env, reached = _joint_env(task, seed), np.zeros_like(recorded)
+    for t, action in enumerate(recorded):
+        reached[t] = env.step(action).observation["qpos"]
+    actions = recorded.copy()
+    actions[:, ARM_JOINTS] += recorded[:, ARM_JOINTS] - reached[:, ARM_JOINTS]
+    return actions
+
+
+def replay_max_reward(task: AlohaTask, seed: int, actions: np.ndarray) -> float:
+    """Max reward of `actions` replayed in gym-aloha's joint-space task from the seed's object
+    pose, without rendering (the physics of LeRobot's env, whose episode ends at reward 4)."""
+    env, best = _joint_env(task, seed), 0.0
     for action in actions:
         best = max(best, float(env.step(action).reward))
         if best == env.task.max_reward:
