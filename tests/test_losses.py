@@ -52,7 +52,7 @@ def constant_error(monkeypatch, policy, head_name):
     (L1 for OFT; for the flow heads the noise is 0, so the target velocity is 1 and v = 2)."""
     head = policy.heads[head_name]
     if head_name == "oft":
-        monkeypatch.setattr(type(head), "forward", lambda self, z: torch.full((z.shape[0], 4, 20), 2.0))
+        monkeypatch.setattr(type(head), "forward", lambda self, z, inputs=None: torch.full((z.shape[0], 4, 20), 2.0))
     else:
         monkeypatch.setattr(torch, "randn_like", torch.zeros_like)
         monkeypatch.setattr(head, "velocity", lambda x_t, t, ctx: torch.full_like(x_t, 2.0))
@@ -121,7 +121,7 @@ def wrap_loss(tiny_vlm, monkeypatch, head_name, slot, weight, blend, sample_weig
     batch = mixture_batch(pre, [1], [sample_weight])
     batch["action"] = target
     if head_name == "oft":
-        monkeypatch.setattr(type(head), "forward", lambda self, z: prediction)
+        monkeypatch.setattr(type(head), "forward", lambda self, z, inputs=None: prediction)
         total = policy.forward(batch)[0].item()
         return total - sample_weight * 358 * DEG
     monkeypatch.setattr(head, "sample_time", lambda n, device: torch.full((n,), 0.5))
