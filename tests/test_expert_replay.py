@@ -63,8 +63,10 @@ def replay_from_seed_0(env, policy, env_pre, env_post, pre, post, recorded, prom
     finally:
         env.close()
     steps = int((~episode["done"][0]).sum()) + 1
-    assert steps == len(recorded)
-    np.testing.assert_allclose(episode["action"][0, :steps].numpy(), recorded, atol=1e-5)  # the round trip
+    # The env ends an episode at success. The replay may reach it one step after the recording did (ALOHA seed 0:
+    # 249 steps for 248 recorded, with actions equal to 1e-5); past the recording the oracle repeats its last action.
+    assert len(recorded) <= steps <= len(recorded) + 1, (steps, len(recorded))
+    np.testing.assert_allclose(episode["action"][0, :len(recorded)].numpy(), recorded, atol=1e-5)  # the round trip
     assert set(prompts) == set(meta.tasks.index)  # evaluation reads the prompt the dataset trains on
     return episode
 
