@@ -25,7 +25,7 @@ TINY_BACKBONE = "outputs/demo/tiny_qwen3_vl"
 
 SCALES = {  # training steps, LIBERO episodes x frames, camera and backbone image sizes, eval episodes, ALOHA
     # episodes recorded and steps per evaluated ALOHA episode (LeRobot's full episode is 400)
-    "toy": dict(steps=300, finetune_steps=600, episodes=6, frames=280, size=128, policy_size=64, eval_episodes=3,
+    "toy": dict(steps=300, finetune_steps=300, episodes=6, frames=280, size=128, policy_size=64, eval_episodes=3,
                 aloha_episodes=2, aloha_eval_steps=400),
     "tiny": dict(steps=2, finetune_steps=2, episodes=2, frames=20, size=64, policy_size=32, eval_episodes=1,
                  aloha_episodes=1, aloha_eval_steps=10),
