@@ -71,7 +71,7 @@ def test_a_mixture_checkpoint_fine_tunes_on_a_robot_named_only_by_its_table(tiny
     assert "acting embodiment 'so100_follower' -> 'so100_joints' (from the checkpoint's embodiment table)" in changes
     layout = ActionLayout(config)
     assert layout.mode == "robot" and layout.acting.name == "so100_joints"
-    assert layout.prompt_names({}, 2) == ["so100_joints", "so100_joints"]
+    assert [layout.names[i] for i in layout.sample_embodiments({}, 2)] == ["so100_joints", "so100_joints"]
     native = torch.tensor([[[90.0, 0.0, -45.0, 180.0, 30.0, 100.0]]])  # degrees, gripper fully open
     layout_actions = layout.to_layout(native)
     assert torch.allclose(layout_actions[0, 0, [0, 2, 18]], torch.tensor([1.5707963, -0.7853982, 0.0]))
@@ -98,7 +98,7 @@ def test_an_embodiment_file_turns_the_layout_on_and_the_prompt_holds_its_name(ti
     assert len(said) == 1 and f"--policy.embodiment={path}: embodiment 'my_panda' read from the file" in said[0]
     assert "layout is on" in said[0] and config.embodiment == "my_panda"  # the dataset's robot_type does not rename it
     layout = ActionLayout(config)
-    assert layout.mode == "robot" and layout.prompt_names({}, 1) == ["my_panda"]
+    assert layout.mode == "robot" and [layout.names[i] for i in layout.sample_embodiments({}, 1)] == ["my_panda"]
 
 
 def test_a_built_in_name_without_the_layout_stays_native():
@@ -181,7 +181,7 @@ def test_a_checkpoint_trained_with_an_embodiment_file_needs_it_no_more(tiny_vlm,
     assert stored["embodiment_spec"]["slots"] == [12, 13, 14, 15, 16, 17, 18]
     monkeypatch.chdir(work)
     before, policy = chunk_of(model)
-    assert before.shape == (1, 4, 7) and policy.layout.prompt_names({}, 1) == ["my_panda"]
+    assert before.shape == (1, 4, 7) and [policy.layout.names[i] for i in policy.layout.sample_embodiments({}, 1)] == ["my_panda"]
 
     (work / "my_panda.yaml").unlink()
     shutil.move(str(tmp_path / "run"), str(tmp_path / "elsewhere"))

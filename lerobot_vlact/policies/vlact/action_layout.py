@@ -175,6 +175,3 @@ class ActionLayout(nn.Module):
             return [int(i) for i in batch[EMBODIMENT_COLUMN].reshape(-1).tolist()]
         return [self.acting_index or 0] * batch_size
 
-    def prompt_names(self, batch: dict, batch_size: int) -> list[str]:
-        """Each sample's embodiment name for its prompt (host values only: see `sample_embodiments`)."""
-        return [self.names[i] for i in self.sample_embodiments(batch, batch_size)]
