@@ -70,7 +70,7 @@ def policy_flags(args, backbone: Path) -> dict[str, list[str]]:
     return {
         "vlact": ["--policy.type=vlact", f"--policy.vlm_name_or_path={backbone}", "--policy.heads=[oft]",
                   f"--policy.oft_use_state={str(args.state).lower()}",
-                  "--policy.dtype=float32", f"--policy.image_size=[{args.policy_size},{args.policy_size}]",
+                  "--policy.dtype=float32", f"--policy.image_size=[{args.policy_size[0]},{args.policy_size[1]}]",
                   "--policy.oft_hidden_dim=128", "--policy.optimizer_lr=1e-3", "--policy.optimizer_lr_backbone=1e-4",
                   "--policy.scheduler_warmup_steps=50", f"--policy.scheduler_decay_steps={args.steps}"],
         "act": ["--policy.type=act", "--policy.pretrained_backbone_weights=null"],
@@ -87,6 +87,26 @@ def eval_flags(args) -> list[str]:
     return [*env, f"--eval.n_episodes={args.eval_episodes}", "--eval.batch_size=1", "--policy.device=cpu"]
 
 
+def check_same_settings(path: Path, settings: dict, parser: argparse.ArgumentParser) -> None:
+    """A resumed bench must run what the first one ran (the policies may differ)."""
+    if not path.is_file():
+        print(f"--resume: {path} is absent (a workdir of an older bench/learning.py): its settings are not checked",
+              flush=True)
+        return
+    changed = {k: (v, settings.get(k)) for k, v in json.loads(path.read_text()).items() if settings.get(k) != v}
+    if changed:
+        parser.error("--resume: these settings differ from the first run's (first, now): " +
+                     ", ".join(f"{k}: {a!r}, {b!r}" for k, (a, b) in changed.items()))
+
+
+def image_size(text: str) -> tuple[int, int]:
+    """`128` -> (128, 128); `192x256` -> (192, 256)."""
+    sides = text.lower().split("x")
+    if len(sides) not in (1, 2) or not all(side.isdigit() for side in sides):
+        raise argparse.ArgumentTypeError(f"expected SIDE or HEIGHTxWIDTH in pixels, found {text!r}")
+    return int(sides[0]), int(sides[-1])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", choices=sorted(ENVIRONMENTS), default="libero")
@@ -100,7 +120,9 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--chunk", type=int, default=10)
     parser.add_argument("--size", type=int, default=128, help="camera size recorded and simulated (LIBERO)")
-    parser.add_argument("--policy-size", type=int, default=128, help="VLAct's --policy.image_size")
+    parser.add_argument("--policy-size", type=image_size, default=(128, 128),
+                        help="VLAct's --policy.image_size: SIDE, or HEIGHTxWIDTH (ALOHA's 480 x 640 keeps its "
+                             "aspect at 192x256)")
     parser.add_argument("--max-steps", type=int, default=280, help="LIBERO episode length")
     parser.add_argument("--policies", nargs="+", default=["vlact", "act"], choices=["vlact", "act"])
     parser.add_argument("--state", action=argparse.BooleanOptionalAction, default=True,
@@ -108,33 +130,47 @@ def main() -> None:
     parser.add_argument("--backbone-size", default="tiny", help="vlact-make-tiny-backbone --size")
     parser.add_argument("--data", type=Path, help="an existing recording of this env and task (else one is recorded)")
     parser.add_argument("--workdir", type=Path, required=True, help="a new folder for data, runs and results")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue --workdir: finished trainings and evaluations are kept, the rest is run")
     args = parser.parse_args()
     if args.env == "aloha" and args.task not in ALOHA_TASKS:
         parser.error(f"--task: expected one of {sorted(ALOHA_TASKS)} for --env aloha, found {args.task!r}")
-    if args.workdir.exists():
-        parser.error(f"--workdir: expected a new folder, found {args.workdir} (results are never overwritten)")
+    settings = {k: str(v) for k, v in vars(args).items() if k not in ("policies", "resume")}
+    if args.workdir.exists() and not args.resume:
+        parser.error(f"--workdir: expected a new folder, found {args.workdir} (results are never overwritten; "
+                     "--resume continues it)")
+    if args.resume:
+        check_same_settings(args.workdir / "settings.json", settings, parser)
     logs = args.workdir / "logs"
-    logs.mkdir(parents=True)
+    logs.mkdir(parents=True, exist_ok=True)
+    (args.workdir / "settings.json").write_text(json.dumps(settings, indent=1))
     data, backbone = args.data or args.workdir / f"{args.env}_demo", args.workdir / "tiny_backbone"
-    if args.data is None:
+    if not (data / "meta" / "info.json").is_file():
         record(args, data, logs)
-    run([str(BIN / "vlact-make-tiny-backbone"), str(backbone), "--size", args.backbone_size], logs / "backbone.log")
+    if not (backbone / "config.json").is_file():
+        run([str(BIN / "vlact-make-tiny-backbone"), str(backbone), "--size", args.backbone_size], logs / "backbone.log")
     results = {"args": {k: str(v) for k, v in vars(args).items()}, "policies": {}}
     for name in args.policies:
         out = args.workdir / name
-        seconds = run([str(BIN / "lerobot-train"), *policy_flags(args, backbone)[name], *train_flags(args, data, out)],
-                      logs / f"train_{name}.log")
+        timing = out / "train_seconds.txt"  # written once training has finished: a resumed bench reuses the run
+        if out.exists() and not timing.is_file():
+            raise SystemExit(f"{out}: an unfinished training (no {timing.name}); remove it to train {name} again")
+        if not timing.is_file():
+            seconds = run([str(BIN / "lerobot-train"), *policy_flags(args, backbone)[name],
+                           *train_flags(args, data, out)], logs / f"train_{name}.log")
+            timing.write_text(f"{seconds:.0f}\n")
         points = []
         for checkpoint in sorted((out / "checkpoints").glob("[0-9]*")):
             model = checkpoint / "pretrained_model"
-            run([str(BIN / "lerobot-eval"), f"--policy.path={model}", *eval_flags(args),
-                 f"--output_dir={checkpoint / 'eval'}"], logs / f"eval_{name}_{checkpoint.name}.log")
+            if not (checkpoint / "eval" / "eval_info.json").is_file():
+                run([str(BIN / "lerobot-eval"), f"--policy.path={model}", *eval_flags(args),
+                     f"--output_dir={checkpoint / 'eval'}"], logs / f"eval_{name}_{checkpoint.name}.log")
             overall = json.loads((checkpoint / "eval" / "eval_info.json").read_text())["overall"]
             points.append({"step": int(checkpoint.name), "success": overall["pc_success"],
                            "held_out_l1": held_out_l1(model, data, args.eval_split), "checkpoint": str(model)})
             print(f"{name} step {points[-1]['step']}: success {points[-1]['success']}%, "
                   f"held-out L1 {points[-1]['held_out_l1']:.4f}", flush=True)
-        results["policies"][name] = {"train_seconds": seconds, "points": points}
+        results["policies"][name] = {"train_seconds": float(timing.read_text()), "points": points}
     (args.workdir / "results.json").write_text(json.dumps(results, indent=1))
     write_report(results, args.workdir)
     print((args.workdir / "results.md").read_text())
