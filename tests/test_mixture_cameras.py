@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import yaml
 from factories import BIN, CAMERAS, TINY_HEAD_FLAGS, make_batch, make_config, make_stats, run, train_command
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
@@ -93,6 +94,25 @@ def test_two_sources_of_one_embodiment_must_have_the_same_cameras(roots, tmp_pat
                                          r"\(\['observation.images.cam0', 'observation.images.cam1'\] vs "
                                          r"\['observation.images.cam0'\]\)"):
         parse_mixture_spec(data)
+
+
+def test_the_pretraining_template_holds_the_papers_sources_two_franka_and_three_agilex_views(tmp_path):
+    """configs/mixtures/example.yaml parses, pre-trains on no downstream benchmark, and mixes 1 : 2."""
+    data = yaml.safe_load((Path(__file__).resolve().parents[1] / "configs/mixtures/example.yaml").read_text())
+    for i, source in enumerate(data["sources"]):  # the template's roots are examples: stand-ins here
+        source["root"] = str(fake_root(tmp_path / f"source{i}"))
+    spec = parse_mixture_spec(data)
+    assert [s.repo_id.split("/")[1].split("_")[0] for s in spec.sources] == [
+        "droid", "droid", "molmoact", "molmoact", "molmoact", "molmoact", "interndata", "robocoin"]
+    assert not any("libero" in s.repo_id.lower() or s.embodiment.name == "franka_libero" for s in spec.sources)
+    views = {s.embodiment.name: set() for s in spec.sources}
+    weight = {name: 0.0 for name in views}
+    for s in spec.sources:
+        views[s.embodiment.name].add(tuple(sorted(s.cameras.values())))
+        weight[s.embodiment.name] += s.weight
+    assert views == {"franka": {(CAM0, CAM1)}, "agilex": {(CAM0, CAM1, "observation.images.cam2")}}
+    assert weight == {"franka": 2.0, "agilex": 1.0}  # dual-arm : single-arm = 1 : 2
+    assert spec.sources[6].embodiment.units == (1, 1, -1, 1, 1, 1, 1, 1, 1, -1, 1, 1, 1, 1)  # third joints flipped
 
 
 # ---- build -----------------------------------------------------------------------------------------------------
