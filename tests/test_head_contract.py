@@ -36,9 +36,9 @@ def test_registry_is_the_one_list_of_heads():
 
 
 def test_head_fields_keep_their_flags_and_defaults():
-    config = draccus.parse(VLActConfig, args=["--oft_hidden_dim=64", "--pi_width=32", "--gr00t_use_state=false",
+    config = draccus.parse(VLActConfig, args=["--oft_hidden_dim=64", "--pi_width=32", "--gr00t_use_state=true",
                                               "--flow_steps=7", "--gr00t_depth=3"])
-    assert (config.oft_hidden_dim, config.pi_width, config.gr00t_use_state, config.flow_steps) == (64, 32, False, 7)
+    assert (config.oft_hidden_dim, config.pi_width, config.gr00t_use_state, config.flow_steps) == (64, 32, True, 7)
     assert (config.oft_num_blocks, config.pi_depth, config.gr00t_depth, config.flow_noise_draws) == (2, 28, 3, 2)
     assert (config.pi_heads, config.pi_mlp_dim, config.gr00t_width, config.gr00t_heads) == (16, 3072, 768, 12)
     assert (config.flow_beta_alpha, config.flow_beta_beta, config.flow_time_scale) == (1.5, 1.0, 0.999)
@@ -50,7 +50,7 @@ def test_a_config_json_with_the_head_fields_loads(tmp_path):
     """The keys a checkpoint of 6173a1b (before the field groups) wrote for its heads."""
     saved = {"type": "vlact", "heads": ["oft", "pi"], "oft_hidden_dim": 96, "oft_num_blocks": 1, "pi_width": 48,
              "pi_depth": 3, "pi_heads": 4, "pi_mlp_dim": 80, "gr00t_width": 40, "gr00t_depth": 5,
-             "gr00t_heads": 2, "gr00t_use_state": False, "flow_noise_draws": 3, "flow_steps": 6,
+             "gr00t_heads": 2, "gr00t_use_state": True, "flow_noise_draws": 3, "flow_steps": 6,
              "flow_beta_alpha": 2.0, "flow_beta_beta": 1.5, "flow_time_scale": 0.99}
     (tmp_path / "config.json").write_text(json.dumps(saved))
     config = PreTrainedConfig.from_pretrained(tmp_path)

@@ -208,7 +208,7 @@ def test_gathered_embodiment_projections_equal_per_embodiment_routing():
         torch.testing.assert_close(layer(x, ids), routed_by_masks(layer, x, ids), atol=1e-6, rtol=1e-6)
 
 
-def test_gr00t_embodiment_projections_route_per_sample_and_absent_ones_get_zero_gradient(tiny_vlm):
+def test_conditioned_gr00t_projections_route_per_sample_and_absent_ones_get_zero_gradient(tiny_vlm):
     from pathlib import Path
 
     from lerobot_vlact.embodiments import get_embodiment
@@ -216,6 +216,7 @@ def test_gr00t_embodiment_projections_route_per_sample_and_absent_ones_get_zero_
     so100 = str(Path(__file__).resolve().parents[1] / "configs/embodiments/so100_joints.yaml")
     table = [get_embodiment(n) for n in ("franka_libero", "agilex", so100)]
     policy, pre = build(tiny_vlm, ["gr00t"], mixture_embodiments=[e.spec() for e in table], dataset_fps=10.0,
+                        gr00t_embodiment_conditioning=True, gr00t_use_state=True,
                         output_features={"action": make_config(tiny_vlm).output_features["action"].__class__(
                             make_config(tiny_vlm).output_features["action"].type, (20,))})
     assert policy.heads["gr00t"].action_in.weight.shape[0] == 3  # one projection per embodiment of the table

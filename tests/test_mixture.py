@@ -145,6 +145,7 @@ def test_stock_lerobot_train_pretrains_on_the_mixture_with_three_heads(mixture, 
     assert "nan" not in log.split("step:3")[-1].split("\n")[0]
     config = json.loads((out / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
     assert [e["name"] for e in config["mixture_embodiments"]] == ["franka_libero", "agilex"]
+    assert config["gr00t_embodiment_conditioning"] is False  # the shared GR00T head, recorded in the checkpoint
 
 
 def folder_hash(folder: Path) -> str:

@@ -20,9 +20,7 @@ no activations; causal attention means no earlier position ever saw the placehol
 
 from __future__ import annotations
 
-import json
 from collections import OrderedDict
-from pathlib import Path
 
 import torch
 from torch import Tensor, nn
@@ -36,6 +34,7 @@ from .backbone_files import check_vlm_source as _check_vlm_source
 from .configuration_vlact import VLActConfig
 from .freezing import frozen_layer_count
 from .pixels import check_image_size, images_to_patches, tokens_per_image
+from .stored_config import stored_config_json
 
 PROMPT_CACHE_SIZE = 1024
 QUERY_KWARG = "vlact_action_queries"
@@ -67,14 +66,7 @@ def load_tokenizer(source: dict):
 
 def _stored_backbone_config(config: VLActConfig) -> None:
     """A recipe file naming `pretrained_path` has no `vlm_config`: take it from that checkpoint."""
-    path = Path(str(config.pretrained_path))
-    if path.is_dir():
-        stored = path / "config.json"
-    else:
-        from huggingface_hub import hf_hub_download
-
-        stored = Path(hf_hub_download(str(config.pretrained_path), "config.json", revision=config.pretrained_revision))
-    saved = json.loads(stored.read_text()) if stored.is_file() else {}
+    saved = stored_config_json(config.pretrained_path, config.pretrained_revision)
     for key in ("vlm_config", "vlm_image_mean", "vlm_image_std"):
         if getattr(config, key) is None and saved.get(key) is not None:
             setattr(config, key, saved[key])

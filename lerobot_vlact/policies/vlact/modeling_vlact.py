@@ -48,6 +48,7 @@ from .peft_targets import default_peft_targets
 from .rtc import prefix_guidance, rtc_processor_for
 from .stage_policy import report_inherited
 from .training_start import adopt_dataset, log_changes
+from .stored_config import adopt_stored_head_fields
 from .weights_loading import check_finite_weights, load_policy_weights
 
 logger = logging.getLogger(__name__)
@@ -96,13 +97,16 @@ class VLActPolicy(PreTrainedPolicy):
     # ---- loading -------------------------------------------------------------------------
     @classmethod
     def from_pretrained(cls: builtins.type[T], pretrained_name_or_path: str | Path, *, config=None, **kwargs) -> T:
-        """Marks the config as restored, so the backbone is built from the stored HF config."""
+        """Marks the config as restored, so the backbone is built from the stored HF config, and
+        rebuilds the heads it was trained with where its config.json predates a head field."""
+        hub_keys = ("force_download", "proxies", "token", "cache_dir", "local_files_only")
+        hub_kwargs = {k: kwargs[k] for k in hub_keys if k in kwargs}
         if config is None:
-            hub_keys = ("force_download", "proxies", "token", "cache_dir", "local_files_only", "revision")
-            hub_kwargs = {k: kwargs[k] for k in hub_keys if k in kwargs}
-            config = PreTrainedConfig.from_pretrained(pretrained_name_or_path, **hub_kwargs)
+            config = PreTrainedConfig.from_pretrained(pretrained_name_or_path, revision=kwargs.get("revision"),
+                                                      **hub_kwargs)
         # The checkpoint being restored (not a stale path from its config.json): its backbone files.
         config.pretrained_path, config.pretrained_revision = Path(pretrained_name_or_path), kwargs.get("revision")
+        adopt_stored_head_fields(config, pretrained_name_or_path, kwargs.get("revision"), **hub_kwargs)
         return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
 
     @classmethod

@@ -60,15 +60,18 @@ def load_policy_weights(model: nn.Module, model_file: str, device: str, reset_he
         dropped = sorted(k for k in saved_keys if reset_heads and k.startswith(HEADS_PREFIX))
         to_load = [k for k in saved_keys if k not in dropped]
         unexpected = sorted(k for k in to_load if k not in state)
-        mismatched = [
-            f"{k}: checkpoint {tuple(f.get_slice(k).get_shape())}, policy {tuple(state[k].shape)}"
-            for k in to_load
-            if k in state and tuple(f.get_slice(k).get_shape()) != tuple(state[k].shape)
-        ]
+        shapes = {k: tuple(f.get_slice(k).get_shape()) for k in to_load if k in state}
+        mismatched = [f"{k}: checkpoint {shape}, policy {tuple(state[k].shape)}"
+                      for k, shape in shapes.items() if shape != tuple(state[k].shape)]
         if mismatched:
             hint = " (a new head or action space: pass --policy.reset_heads=true)" if any(
                 m.startswith(HEADS_PREFIX) for m in mismatched
             ) else ""
+            gr00t_in = shapes.get(f"{HEADS_PREFIX}gr00t.action_in.weight")
+            if gr00t_in is not None and len(gr00t_in) != state[f"{HEADS_PREFIX}gr00t.action_in.weight"].ndim:
+                hint = (f" (the checkpoint's GR00T head is {'per-embodiment' if len(gr00t_in) == 3 else 'shared'}: "
+                        f"pass --policy.gr00t_embodiment_conditioning={str(len(gr00t_in) == 3).lower()}, "
+                        "or --policy.reset_heads=true for a fresh head)")
             raise RuntimeError(f"{model_file}: shapes differ from the policy{hint}: {mismatched[:10]}")
         tensors = {k: f.get_tensor(k) for k in to_load if k in state}
 

@@ -1,16 +1,22 @@
-"""GR00T head: a DiT flow-matching motor module (GR00T N1-style).
+"""GR00T head: a DiT flow-matching motor module.
 
-Noisy actions (and optionally the proprioceptive state, as one extra token) are embedded by
-embodiment-specific projections; DiT blocks alternate cross-attention to z (even blocks,
-honouring z's padding mask) and self-attention over the motor tokens (odd blocks); every block
-is conditioned on the flow time through AdaLN (shift, scale, gate; zero-initialised). An
-embodiment-specific projection decodes the action tokens. The per-embodiment projections are
-stacked weights gathered per sample (`EmbodimentLinear`): no data-dependent indexing and no host
+Noisy actions (and optionally the proprioceptive state, as one extra token) are embedded by a
+linear projection; DiT blocks alternate cross-attention to z (even blocks, honouring z's padding
+mask) and self-attention over the motor tokens (odd blocks); every block is conditioned on the
+flow time through AdaLN (shift, scale, gate; zero-initialised). A linear projection decodes the
+action tokens.
+
+By default the projections are shared by every embodiment, as in the authors' head: slots that
+mean the same thing for two robots (the grippers, the end-effector deltas) are encoded and
+decoded by the same weights, and no state is read. `gr00t_embodiment_conditioning=true` gives
+each embodiment of the table its own projections (GR00T N1.x style, a deviation from the paper):
+stacked weights gathered per sample (`EmbodimentLinear`), no data-dependent indexing and no host
 sync; an embodiment absent from a batch gets zero gradient (see `embodiment_linear`).
 """
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import torch
@@ -23,17 +29,32 @@ from .flow import FlowHead, flow_args
 from .layers import Attention, TimeEmbedding, feed_forward, zero_init
 from .spec import HeadFields
 
+logger = logging.getLogger(__name__)
 
 @dataclass
 class GR00TFields(HeadFields):
     """gr00t_width, gr00t_depth, gr00t_heads: the GR00T DiT (16 x 768, 12 heads).
-    gr00t_use_state: add a proprioceptive state token to the GR00T head (its embodiment-specific
-    projections are one per entry of the embodiment table)."""
+    gr00t_use_state: add a proprioceptive state token (off: the authors pre-train without state).
+    gr00t_embodiment_conditioning: one action input/output (and state) projection per entry of
+    the embodiment table instead of the authors' shared ones. Unset (None) is the shared head,
+    except when restoring a checkpoint whose config.json predates this field: that checkpoint was
+    trained with the per-embodiment head, and it is rebuilt (`adopt_stored`). A policy records
+    the value its head was built with, so its own checkpoints say which."""
 
     gr00t_width: int = 768
     gr00t_depth: int = 16
     gr00t_heads: int = 12
-    gr00t_use_state: bool = True
+    gr00t_use_state: bool = False
+    gr00t_embodiment_conditioning: bool | None = None
+
+    def adopt_stored(self, stored: dict) -> None:
+        """A checkpoint written before `gr00t_embodiment_conditioning` existed has the per-embodiment
+        GR00T head (the only one then); a value set for this run is kept."""
+        predates_field = "gr00t" in stored.get("heads", []) and "gr00t_embodiment_conditioning" not in stored
+        if self.gr00t_embodiment_conditioning is None and predates_field and "gr00t" in self.heads:
+            logger.info("GR00T head: the checkpoint's config.json predates gr00t_embodiment_conditioning; "
+                        "rebuilding the per-embodiment head it was trained with")
+            self.gr00t_embodiment_conditioning = True
 
 
 class DiTBlock(nn.Module):
@@ -56,23 +77,31 @@ class DiTBlock(nn.Module):
 
 
 class GR00THead(FlowHead):
-    """Velocity field v(x_t, t; z, state, embodiment); z's keys/values projected once per pass."""
+    """Velocity field v(x_t, t; z, state[, embodiment]); z's keys/values projected once per pass.
+    `conditioned`: per-embodiment projections (`EmbodimentLinear`) instead of shared `nn.Linear`s."""
 
     gradient_checkpointing = False  # recompute each block in backward (set by the policy)
 
     def __init__(self, z_dim: int, width: int, depth: int, heads: int, state_dim: int,
-                 num_embodiments: int, **flow):
+                 num_embodiments: int, conditioned: bool, **flow):
         super().__init__(**flow)
         self.use_state = state_dim > 0
+        self.conditioned = conditioned
+
+        def projection(in_features: int, out_features: int) -> nn.Module:
+            if conditioned:
+                return EmbodimentLinear(num_embodiments, in_features, out_features)
+            return nn.Linear(in_features, out_features)
+
         self.z_norm = nn.LayerNorm(z_dim)
-        self.action_in = EmbodimentLinear(num_embodiments, self.action_dim, width)
-        self.state_in = EmbodimentLinear(num_embodiments, state_dim, width) if self.use_state else None
+        self.action_in = projection(self.action_dim, width)
+        self.state_in = projection(state_dim, width) if self.use_state else None
         self.position = nn.Parameter(torch.zeros(1, self.chunk_size + int(self.use_state), width))
         self.time = TimeEmbedding(width)
         self.blocks = nn.ModuleList(DiTBlock(width, heads, z_dim if i % 2 == 0 else None) for i in range(depth))
         self.final_norm = nn.LayerNorm(width, elementwise_affine=False)
         self.final_ada = zero_init(nn.Linear(width, 2 * width))
-        self.action_out = EmbodimentLinear(num_embodiments, width, self.action_dim)
+        self.action_out = projection(width, self.action_dim)
         init_linear(self)
         for block in self.blocks:
             zero_init(block.ada)
@@ -87,12 +116,17 @@ class GR00THead(FlowHead):
                    "mask": z_mask, "ids": ids}
         if self.use_state:
             if inputs.state is None:
-                raise KeyError("GR00T head with a state token: expected 'observation.state' in the batch, found none")
-            context["state_token"] = self.state_in(inputs.state.float(), ids)[:, None]
+                raise KeyError("GR00T head with --policy.gr00t_use_state=true: expected 'observation.state' in the "
+                               "batch, found none")
+            context["state_token"] = self.project(self.state_in, inputs.state.float(), ids)[:, None]
         return context
 
+    def project(self, layer: nn.Module, x: Tensor, ids: Tensor) -> Tensor:
+        """x (B, ..., in) -> (B, ..., out): row b through embodiment ids[b]'s layer, or the shared one."""
+        return layer(x, ids) if self.conditioned else layer(x)
+
     def velocity(self, x_t: Tensor, t: Tensor, context: dict) -> Tensor:
-        x = self.action_in(x_t, context["ids"])
+        x = self.project(self.action_in, x_t, context["ids"])
         if self.use_state:
             x = torch.cat([context["state_token"], x], dim=1)
         x = x + self.position
@@ -101,11 +135,14 @@ class GR00THead(FlowHead):
         x = run_blocks(self.blocks, x, cond, context["kv"], context["mask"], recompute)
         shift, scale = self.final_ada(cond)[:, None].chunk(2, dim=-1)
         x = self.final_norm(x) * (1 + scale) + shift
-        return self.action_out(x[:, -self.chunk_size :], context["ids"])
+        return self.project(self.action_out, x[:, -self.chunk_size :], context["ids"])
 
 
 def build_gr00t(config, z_dim: int, state_dim: int, num_embodiments: int) -> GR00THead:
+    if config.gr00t_embodiment_conditioning is None:  # unset: the authors' shared head, recorded
+        config.gr00t_embodiment_conditioning = False
     return GR00THead(
         z_dim, config.gr00t_width, config.gr00t_depth, config.gr00t_heads,
-        state_dim if config.gr00t_use_state else 0, num_embodiments, **flow_args(config),
+        state_dim if config.gr00t_use_state else 0, num_embodiments,
+        config.gr00t_embodiment_conditioning, **flow_args(config),
     )

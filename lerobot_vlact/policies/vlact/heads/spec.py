@@ -22,6 +22,12 @@ class HeadFields:
         """Raise ValueError naming the `--policy.<field>` that is out of range (called by the
         config's `__post_init__` as `Group.check(config)`, so only a group's own fields are read)."""
 
+    def adopt_stored(self, stored: dict) -> None:
+        """Restoring a checkpoint (called as `Group.adopt_stored(config, stored)`, `stored` its
+        config.json as written): set a field left unset for this run to what the checkpoint was
+        trained with, where its config.json predates the field and the field's default would
+        build another architecture."""
+
 
 # build(config, z_dim, state_dim, num_embodiments): the backbone width, the proprioceptive state
 # width (0 without state) and the size of the embodiment table.
