@@ -66,6 +66,7 @@ def test_two_embodiments_with_the_same_inputs_get_the_same_chunk_only_from_the_s
 
 @pytest.mark.slow
 def test_per_embodiment_head_overfits_a_batch_of_two_embodiments(tiny_vlm):
+    """The head alone on the batch's fixed latent z (the policy's forward through it is covered in test_heads)."""
     policy = mixture_policy(tiny_vlm, gr00t_embodiment_conditioning=True, gr00t_use_state=True, flow_noise_draws=8)
     pre, _ = make_vlact_pre_post_processors(policy.config, make_stats())
     raw = make_batch()
@@ -73,15 +74,20 @@ def test_per_embodiment_head_overfits_a_batch_of_two_embodiments(tiny_vlm):
     raw["observation.vlact_embodiment"] = torch.tensor([[0.0], [1.0]])
     raw["observation.vlact_sample_weight"] = torch.ones(2, 1)
     batch = pre(raw)
-    optimizer = adamw(policy, 2e-3)
+    with torch.no_grad():
+        z, z_mask = policy._encode(batch)
+    targets = policy.layout.targets(batch, policy.config.chunk_size)
+    inputs = policy._head_inputs(batch, targets.embodiment_id)
+    head = policy.heads["gr00t"]
+    optimizer = torch.optim.AdamW(head.parameters(), lr=2e-3)
     losses = []
-    for _ in range(200):
-        loss, _ = policy.forward(batch)
+    for _ in range(300):
+        loss = head.loss(z, z_mask, targets, inputs).mean()
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
         losses.append(loss.item())
-    assert sum(losses[-10:]) / 10 < 0.2 * losses[0], (losses[0], losses[-10:])  # flow losses are noisy per step
+    assert sum(losses[-10:]) / 10 < 0.1 * losses[0], (losses[0], losses[-10:])  # flow losses are noisy per step
 
 
 def saved_checkpoint(tiny_vlm, tmp_path, drop_field: bool):
