@@ -5,6 +5,7 @@
 # radians per step (embodiment franka); bimanual AgileX from InternData-A1 (split_aloha) and
 # RoboCOIN, absolute joints in radians (embodiment agilex). No downstream benchmark (LIBERO,
 # RoboTwin, ...) is pre-trained on.
+# The DROID root below is v1.0.1; add v1.0.0 as two more sources the same way.
 #
 # Cameras: cam0 the third-person view (Franka exterior, AgileX head), cam1 the (left) wrist,
 # cam2 AgileX's right wrist; a Franka sample's prompt holds two images, an AgileX one three. The
