@@ -31,6 +31,7 @@ from .spec import HeadFields
 
 logger = logging.getLogger(__name__)
 
+
 @dataclass
 class GR00TFields(HeadFields):
     """gr00t_width, gr00t_depth, gr00t_heads: the GR00T DiT (16 x 768, 12 heads).
