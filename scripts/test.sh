@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# The test suite, offline on CPU: sets up .venv/ if needed, then runs pytest on tests/.
+# The test suite, offline on CPU: sets up .venv/ if needed, then runs pytest on tests/ in
+# VLACT_TEST_WORKERS processes (default 2; each test file stays in one, for its shared fixtures).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 export HF_HUB_OFFLINE=1 HF_DATASETS_OFFLINE=1 MUJOCO_GL="${MUJOCO_GL:-egl}" TOKENIZERS_PARALLELISM=false
-exec .venv/bin/python -m pytest -p no:cacheprovider "$@"
+exec .venv/bin/python -m pytest -p no:cacheprovider -n "${VLACT_TEST_WORKERS:-2}" --dist loadfile "$@"

@@ -30,8 +30,14 @@ def libero_demo(tmp_path_factory) -> Path:
     return root
 
 
+# The README recipe test is about a quarter of the suite: started first, so that the workers of
+# `scripts/test.sh` (pytest-xdist, one file per worker at a time) finish together.
+STARTED_FIRST = ("test_readme.py",)
+
+
 def pytest_collection_modifyitems(items):
     """A test that runs a console command or a simulator is slow: it leaves the fast tier."""
     for item in items:
         if any(item.get_closest_marker(name) for name in ("subprocess", "libero", "aloha")):
             item.add_marker(pytest.mark.slow)
+    items.sort(key=lambda item: item.path.name not in STARTED_FIRST)
