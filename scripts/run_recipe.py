@@ -23,12 +23,14 @@ REPO = Path(__file__).resolve().parents[1]
 HEADING = "## The recipe, step by step"
 TINY_BACKBONE = "outputs/demo/tiny_qwen3_vl"
 
-SCALES = {  # training steps, LIBERO episodes x frames, camera and backbone image sizes, eval episodes, ALOHA
-    # episodes recorded and steps per evaluated ALOHA episode (LeRobot's full episode is 400)
-    "toy": dict(steps=300, finetune_steps=300, episodes=6, frames=280, size=128, policy_size=64, eval_episodes=3,
-                aloha_episodes=2, aloha_eval_steps=400),
-    "tiny": dict(steps=2, finetune_steps=2, episodes=2, frames=20, size=64, policy_size=32, eval_episodes=1,
-                 aloha_episodes=1, aloha_eval_steps=10),
+SCALES = {  # pre-training steps; fine-tuning steps per stage (LIBERO, LoRA, ALOHA); LIBERO episodes x frames;
+    # camera and backbone image sizes; LIBERO eval episodes; ALOHA episodes recorded and steps per evaluated
+    # ALOHA episode (LeRobot's full episode is 400). The toy LIBERO fine-tuning gets most of the training time;
+    # the LoRA and ALOHA stages show that their commands work. Measured times and success: docs/benchmarks.md.
+    "toy": dict(steps=300, finetune_steps=dict(finetune=600, finetune_lora=100, finetune_aloha=200), episodes=6,
+                frames=280, size=128, policy_size=128, eval_episodes=3, aloha_episodes=2, aloha_eval_steps=400),
+    "tiny": dict(steps=2, finetune_steps=dict(finetune=2, finetune_lora=2, finetune_aloha=2), episodes=2, frames=20,
+                 size=64, policy_size=32, eval_episodes=1, aloha_episodes=1, aloha_eval_steps=10),
 }
 
 
@@ -66,7 +68,7 @@ def scale_arguments(command: str, scale: dict) -> list[str]:
     if program == "lerobot-train" and "--resume=true" in command:
         return [f"--steps={steps + 2}", f"--save_freq={steps + 2}", "--log_freq=1"]
     if program == "lerobot-train" and "--policy.path=" in command:
-        n = scale["finetune_steps"]
+        n = scale["finetune_steps"][train_stage(command)]
         return [*heads, f"--policy.scheduler_decay_steps={n}", f"--steps={n}", f"--save_freq={n}"]
     if program == "lerobot-train":
         return [*heads, f"--policy.vlm_name_or_path={TINY_BACKBONE}", "--policy.caption_batch_size=2",
