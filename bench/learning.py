@@ -145,6 +145,8 @@ def main() -> None:
     logs.mkdir(parents=True, exist_ok=True)
     (args.workdir / "settings.json").write_text(json.dumps(settings, indent=1))
     data, backbone = args.data or args.workdir / f"{args.env}_demo", args.workdir / "tiny_backbone"
+    if args.data is not None and not (data / "meta" / "info.json").is_file():
+        parser.error(f"--data: expected a LeRobot dataset root (meta/info.json), found none under {data}")
     if not (data / "meta" / "info.json").is_file():
         record(args, data, logs)
     if not (backbone / "config.json").is_file():
