@@ -136,6 +136,8 @@ def main() -> None:
     if args.env == "aloha" and args.task not in ALOHA_TASKS:
         parser.error(f"--task: expected one of {sorted(ALOHA_TASKS)} for --env aloha, found {args.task!r}")
     settings = {k: str(v) for k, v in vars(args).items() if k not in ("policies", "resume")}
+    if args.data is not None and not (args.data / "meta" / "info.json").is_file():
+        parser.error(f"--data: expected a LeRobot dataset root (meta/info.json), found none under {args.data}")
     if args.workdir.exists() and not args.resume:
         parser.error(f"--workdir: expected a new folder, found {args.workdir} (results are never overwritten; "
                      "--resume continues it)")
@@ -145,8 +147,6 @@ def main() -> None:
     logs.mkdir(parents=True, exist_ok=True)
     (args.workdir / "settings.json").write_text(json.dumps(settings, indent=1))
     data, backbone = args.data or args.workdir / f"{args.env}_demo", args.workdir / "tiny_backbone"
-    if args.data is not None and not (data / "meta" / "info.json").is_file():
-        parser.error(f"--data: expected a LeRobot dataset root (meta/info.json), found none under {data}")
     if not (data / "meta" / "info.json").is_file():
         record(args, data, logs)
     if not (backbone / "config.json").is_file():
