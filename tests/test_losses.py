@@ -1,9 +1,12 @@
 """Loss weights mean what they say, for every head.
 
 Paper: each sample is supervised only on its embodiment's active dims; L_total = L_action + L_wrap
-for every head (appendix "Unified Joint Space and Wrap-Aware Loss"). Here: each sample's loss is
-the mean over its own supervised elements (+ the wrap term on its joints), and the batch loss is
-the mean over samples of (mixture weight x embodiment loss weight x sample loss).
+for every head (appendix "Unified Joint Space and Wrap-Aware Loss"). The tests that assert the
+per-sample arithmetic set it (`loss_normalization="per_sample"`, `wrap_form="added"`,
+`supervise_padded_steps=False`): each sample's loss is the mean over its own supervised elements
+(+ the wrap term on its joints), and the batch loss is the mean over samples of (mixture weight x
+embodiment loss weight x sample loss). The authors' arithmetic (the defaults) is in
+tests/test_loss_arithmetic.py.
 """
 
 from __future__ import annotations
@@ -60,7 +63,7 @@ def constant_error(monkeypatch, policy, head_name):
 
 @pytest.mark.parametrize("head_name", HEADS)
 def test_each_embodiment_gets_its_weight_whatever_its_dims_and_the_batch_mix(tiny_vlm, monkeypatch, head_name):
-    policy, pre = mixture_policy(tiny_vlm, [head_name], wrap_loss=False)
+    policy, pre = mixture_policy(tiny_vlm, [head_name], wrap_loss=False, loss_normalization="per_sample")
     constant_error(monkeypatch, policy, head_name)
     # Per-frame weights as vlact-build-mixture writes them for sources of weight 2 : 1 and
     # 300 : 100 kept frames (w / sum(w) * N / n), under LeRobot's uniform sampling.
@@ -112,7 +115,7 @@ def wrap_loss(tiny_vlm, monkeypatch, head_name, slot, weight, blend, sample_weig
     """The head's loss for one sample predicting 179 deg against a -179 deg target on `slot` only,
     minus the head's base loss (for OFT the base is |raw| = 358 deg, computed here separately)."""
     policy, pre = mixture_policy(tiny_vlm, [head_name], flow_noise_draws=1, wrap_loss_weight=weight,
-                                 wrap_blend=blend, wrap_min_t=0.0)
+                                 wrap_blend=blend, wrap_min_t=0.0, wrap_form="added", loss_normalization="per_sample")
     head = policy.heads[head_name]
     target = torch.full((1, 4, 20), float("nan"))
     target[..., slot] = -179 * DEG
@@ -151,7 +154,7 @@ def test_wrap_term_is_absent_on_non_periodic_dims(tiny_vlm, monkeypatch):
 
 
 def test_inactive_slots_and_cleaned_steps_give_zero_loss_and_zero_gradient(tiny_vlm):
-    policy, pre = mixture_policy(tiny_vlm, ["oft"])
+    policy, pre = mixture_policy(tiny_vlm, ["oft"], supervise_padded_steps=False)
     batch = mixture_batch(pre, [0, 1], [1.0, 1.0])
     batch["action"][1, 2, :] = float("nan")  # an agilex step removed by cleaning
     loss, _ = policy.forward(batch)

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import torch
 from lerobot_vlact.testing.datasets_like import agilex_like, droid_like, libero_like
-from factories import BIN, TINY_HEAD_FLAGS, run
+from factories import BIN, TINY_HEAD_FLAGS, TINY_HEADS, make_tiny_qwen3_lm, run
 from test_pretraining import write_llava
 
 from lerobot_vlact.data.mixture.cli import build_mixture
@@ -49,15 +49,20 @@ def data(tmp_path_factory) -> dict:
 
 @pytest.fixture(scope="module")
 def pretrained(tiny_vlm, data) -> Path:
-    out = data["base"] / "pretrain"
+    """The pre-training recipe file at tiny size; its PI expert starts from a tiny Qwen3 LM in place of
+    the file's Qwen/Qwen3-0.6B, of the sizes the later tiny runs give (`TINY_HEADS`)."""
+    out, lm = data["base"] / "pretrain", data["base"] / "qwen3_lm"
+    make_tiny_qwen3_lm(lm, mlp=TINY_HEADS["pi_mlp_dim"])
     log = run([str(BIN / "lerobot-train"), f"--config_path={CONFIGS / 'pretrain_qwen3vl4b.yaml'}",
-               f"--policy.vlm_name_or_path={tiny_vlm}", f"--dataset.root={data['mixture']}",
+               f"--policy.vlm_name_or_path={tiny_vlm}", f"--policy.pi_expert_name_or_path={lm}",
+               f"--dataset.root={data['mixture']}",
                "--dataset.repo_id=local/mixture", f"--policy.caption_data={data['captions']}",
                f"--policy.caption_image_root={data['base']}", "--policy.caption_batch_size=2",
                "--policy.caption_num_workers=0", "--policy.chunk_size=4", "--policy.n_action_steps=4",
                f"--output_dir={out}", "--steps=2", "--save_freq=2", *TINY])
     for name in ("loss_oft", "loss_pi", "loss_gr00t", "loss_caption"):
         assert f"{name}:" in log, name
+    assert f"PI expert from {lm}: loaded 23 tensors" in log
     return out
 
 
@@ -69,6 +74,9 @@ def test_the_checkpoint_records_its_pretraining_and_offers_fine_tuning_defaults(
     assert config["trained_with"]["embodiment_loss_weights"] == {"franka": 8.0, "agilex": 1.0}
     assert config["freeze_vision_encoder"] is False and config["freeze_llm_layers"] == 0 and config["caption_data"] is None
     assert config["heads"] == ["oft", "pi", "gr00t"] and [e["name"] for e in config["mixture_embodiments"]] == ["franka", "agilex"]
+    # What a fine-tuning run gets: the robot's native action dims with LeRobot's normaliser; the layout recorded.
+    assert config["action_layout"] is False and config["normalization_mapping"]["ACTION"] == "MEAN_STD"
+    assert config["trained_with"]["action_layout"] is True and config["trained_with"]["action_normalisation"] == "IDENTITY"
     run_config = json.loads((model / "train_config.json").read_text())["policy"]  # what --resume reads
     assert run_config["freeze_vision_encoder"] is True and run_config["caption_data"] is not None
 
@@ -103,12 +111,17 @@ def test_readme_fine_tune_command_on_a_native_robot_dataset(pretrained, data, tm
     for said in ("freeze_vision_encoder: True in the checkpoint's run -> False (the fine-tuning default",
                  "freeze_llm_layers: 0.5 in the checkpoint's run -> 0.0", "caption_data: ",
                  "embodiment table ['franka', 'agilex'] -> none (a single-robot dataset)",
-                 "'observation.state' shape (14,) -> (8,)", "reset_heads: dropped"):
+                 "'observation.state' shape (14,) -> (8,)", "reset_heads: dropped",
+                 "action_layout: True in the checkpoint's run -> False (the fine-tuning default",
+                 "normalization_mapping['ACTION']: 'IDENTITY' in the checkpoint's run -> 'MEAN_STD'"):
         assert said in log, said
     assert "loss_pi:" in log and "loss_caption" not in log
     tuned_dir = out / "checkpoints" / "last" / "pretrained_model"
     tuned = VLActPolicy.from_pretrained(tuned_dir)
-    assert list(tuned.heads) == ["pi"] and tuned.config.embodiment == "panda" and tuned.layout.acting.name == "franka_libero"
+    # The authors' fine-tuning: the fresh head predicts LIBERO's 7 native dims; 'panda' is no name of the
+    # checkpoint's table (franka, agilex), so the prompt holds the dataset's robot_type.
+    assert list(tuned.heads) == ["pi"] and tuned.config.embodiment == "panda" and tuned.layout.mode == "native"
+    assert tuned.heads["pi"].action_out.out_features == 7
     assert all(p.requires_grad for p in tuned.parameters())  # the paper's fine-tuning: everything trainable
     pre, post = make_pre_post_processors(tuned.config, pretrained_path=str(tuned_dir),
                                          preprocessor_overrides={"rename_observations_processor": {"rename_map": json.loads(RENAME.split("=", 1)[1])}})
@@ -130,7 +143,9 @@ def test_finetune_libero_recipe_file_from_the_pretrained_backbone(pretrained, ti
     assert "reset_heads: dropped" in log and "loss_oft:" in log
     config = json.loads((out / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
     assert config["chunk_size"] == 8 and config["heads"] == ["oft"] and config["reset_heads"] is False
-    assert config["embodiment"] == "franka_libero" and config["dataset_fps"] == 10.0
+    assert config["embodiment"] == "franka_libero" and config["dataset_fps"] == 10.0  # the prompt's robot name
+    assert config["action_layout"] is False and config["normalization_mapping"]["ACTION"] == "MEAN_STD"
+    assert config["scheduler_warmup_steps"] == 5000 and config["scheduler_decay_lr"] == 1e-6
 
 
 @pytest.mark.subprocess
@@ -144,6 +159,8 @@ def test_finetune_robotwin_recipe_file_from_the_pretrained_backbone(pretrained, 
          "--steps=1", "--save_freq=1", *TINY])
     config = json.loads((out / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
     assert config["chunk_size"] == 32 and config["embodiment"] == "agilex"
+    assert config["action_layout"] is False and config["normalization_mapping"]["ACTION"] == "MEAN_STD"
+    assert config["scheduler_warmup_steps"] == 5000 and config["scheduler_decay_lr"] == 5e-7
 
 
 @pytest.mark.subprocess

@@ -18,6 +18,9 @@ from lerobot_vlact.embodiments import LAYOUT_DIM
 from .config_errors import cli_visible_errors
 from .embodiment_choice import file_turns_layout_on, settle_embodiment
 from .heads.registry import FIELD_GROUPS, FLOW_HEADS, HEAD_NAMES, HEADS, check_field_names
+from .loss_fields import LossFields
+from .recipes import check_recipe
+from .recipes import setting as recipe_setting
 from .stage_policy import checkpoint_config
 
 DEFAULT_VLM = "Qwen/Qwen3-VL-4B-Instruct"
@@ -29,7 +32,7 @@ COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-
 
 @PreTrainedConfig.register_subclass("vlact")
 @dataclass
-class VLActConfig(PreTrainedConfig, *FIELD_GROUPS):
+class VLActConfig(PreTrainedConfig, LossFields, *FIELD_GROUPS):
     """Configuration of the VLAct policy: a Qwen3-VL backbone read by continuous action heads.
 
     Each head's own fields (oft_*, pi_*, gr00t_*, the flow heads' flow_*, a plugin head's) come
@@ -37,6 +40,9 @@ class VLActConfig(PreTrainedConfig, *FIELD_GROUPS):
     this class like the ones below.
 
     Args:
+        recipe: "authors" (the authors' released code) or "paper" (the paper's text) for the fields
+            where the two differ (see recipes.py and docs/claims.md). Those fields default to None,
+            the recipe's value; read them with `setting(name)`. A value set for a field wins.
         vlm_name_or_path: Qwen3-VL checkpoint, a hub id or a local folder. Its weights are loaded
             only when training starts from scratch; a restored checkpoint carries its own weights.
         vlm_revision: hub revision of `vlm_name_or_path` (tokenizer and weights come from it).
@@ -55,8 +61,9 @@ class VLActConfig(PreTrainedConfig, *FIELD_GROUPS):
             fraction in [0, 1) of the layers (pre-training recipe: 0.5, layers 0-17 of 36) or
             a whole count. Fine-tuning unfreezes everything (0).
         freeze_embeddings: with freeze_llm_layers > 0, freeze the token embeddings too (tied to
-            lm_head in Qwen3-VL-2B/4B). False trains them, at the cost of keeping the frozen
-            layers' activations for the backward pass into the embeddings.
+            lm_head in Qwen3-VL-2B/4B). False trains them at the backbone learning rate, at the
+            cost of keeping the frozen layers' activations for the backward pass into the
+            embeddings (a recipe field: authors false, paper true).
         image_size: every camera image is resized to (height, width) before the backbone
             (the paper: 224 x 224); each a multiple of the backbone's patch x merge (Qwen3-VL:
             16 x 2 = 32), checked against its config when the backbone is loaded.
@@ -66,10 +73,12 @@ class VLActConfig(PreTrainedConfig, *FIELD_GROUPS):
             mixture checkpoint's `mixture_embodiments`), else a built-in one, else a YAML/JSON
             file (see docs/layout.md). A file turns `action_layout` on (it only has meaning for
             the layout) and is replaced by its embodiment's name, which the prompt holds; a
-            built-in name without the layout stays a native-mode prompt name.
+            built-in name without the layout stays a native-mode prompt name; a native run from a
+            mixture checkpoint writes a robot its table names (by name or alias) as the table does.
         action_layout: predict in the paper's 20-dim partially unified layout (native actions are
             mapped in for training and back for the environment). Mixture datasets from
-            `vlact-build-mixture` always use it.
+            `vlact-build-mixture` always use it. A run fine-tuning a mixture checkpoint on one robot
+            predicts that robot's native action dims unless it is set (see stage_policy).
         mixture_embodiments: the embodiment table of a mixture dataset (filled from its metadata
             by every training run, see data/mixture/format.py; leave unset).
         mixture_sources: the mixture's sources as {"name", "embodiment", "weight"} (its mixture
@@ -84,11 +93,11 @@ class VLActConfig(PreTrainedConfig, *FIELD_GROUPS):
         nan_actions: a training dataset whose actions or state hold NaN/inf is refused before
             training ("error"), or its non-finite action steps get no loss ("mask").
         trained_with: the pre-training settings of the run that wrote a checkpoint (the fields in
-            stage_policy.FINE_TUNING_DEFAULTS); a run started from it with `--policy.path` logs
+            stage_policy.FINE_TUNING_DEFAULTS, and its action space: layout or not, the ACTION
+            normalisation, the action width); a run started from it with `--policy.path` logs
             what it changes.
-        wrap_loss: wrap-aware loss on absolute-joint dims (false for the ablation).
-        wrap_loss_weight, wrap_blend, wrap_min_t: weight of the term, blend * |wrapped| +
-            (1 - blend) * |raw|, and the flow time from which flow heads get it (0.5, 0.5, 0.2).
+        wrap_loss, wrap_loss_weight, wrap_blend, wrap_min_t, wrap_form, loss_normalization,
+            supervise_padded_steps: the loss arithmetic (see loss_fields.py).
         chunk_size: number of future actions predicted per chunk (the paper pre-trains with 50).
         n_action_steps: actions executed from each chunk before predicting the next one
             (unset: chunk_size).
@@ -98,13 +107,16 @@ class VLActConfig(PreTrainedConfig, *FIELD_GROUPS):
         head_loss_weights: per-head loss weight (missing heads weigh 1).
         inference_head: the head `select_action` uses (default: the first of `heads`).
         reset_heads: when loading weights from a checkpoint, keep only its backbone and
-            initialise the heads afresh (fine-tuning with a new head or a new action space).
-            Applied once: the run's own checkpoints store it as false.
+            initialise the heads afresh (fine-tuning with a new head or a new action space). A
+            training run whose head set or action space (layout or native) differs from the
+            checkpoint's sets it itself, and says so. Applied once: the run's own checkpoints
+            store it as false.
         caption_data: image-caption (or other VLM) data co-trained at every step with the VLM's
             own cross-entropy on assistant tokens: LLaVA-style .json/.jsonl, a `datasets` folder
             or parquet (see `lerobot_vlact/data/captions/records.py`). None: no caption stream.
         caption_image_root: folder the LLaVA image paths are relative to (default: the file's).
-        caption_loss_weight: w in L = L_action + w * L_caption (paper 0.5; authors' run 0.2).
+        caption_loss_weight: w in L = L_action + w * L_caption (a recipe field: authors' run 0.2,
+            paper 0.5).
         caption_batch_size, caption_num_workers: the stream's per-rank batch and loader workers.
         caption_max_length: longest caption sample in tokens (longer ones are an error).
         caption_prompt: user turn for datasets that only have a caption column.
@@ -132,6 +144,8 @@ class VLActConfig(PreTrainedConfig, *FIELD_GROUPS):
             embodiment is resolved; leave unset): the checkpoint needs no embodiment file.
     """
 
+    recipe: str = "authors"
+
     # Backbone.
     vlm_name_or_path: str = DEFAULT_VLM
     vlm_revision: str | None = None
@@ -143,7 +157,7 @@ class VLActConfig(PreTrainedConfig, *FIELD_GROUPS):
     gradient_checkpointing: bool = False
     freeze_vision_encoder: bool = False
     freeze_llm_layers: float = 0.0
-    freeze_embeddings: bool = True
+    freeze_embeddings: bool | None = None
 
     # Inputs.
     image_size: tuple[int, int] = (224, 224)
@@ -155,10 +169,6 @@ class VLActConfig(PreTrainedConfig, *FIELD_GROUPS):
     dataset_fps: float | None = None
     embodiment_loss_weights: dict[str, float] = field(default_factory=dict)
     nan_actions: str = "error"
-    wrap_loss: bool = True
-    wrap_loss_weight: float = 0.5
-    wrap_blend: float = 0.5
-    wrap_min_t: float = 0.2
 
     # Action chunking.
     n_obs_steps: int = 1
@@ -182,7 +192,7 @@ class VLActConfig(PreTrainedConfig, *FIELD_GROUPS):
     # Caption co-training.
     caption_data: str | None = None
     caption_image_root: str | None = None
-    caption_loss_weight: float = 0.5
+    caption_loss_weight: float | None = None
     caption_batch_size: int = 4
     caption_num_workers: int = 2
     caption_max_length: int = 1024
@@ -218,6 +228,7 @@ class VLActConfig(PreTrainedConfig, *FIELD_GROUPS):
     @cli_visible_errors
     def __post_init__(self):
         super().__post_init__()
+        check_recipe(self)
         if self.n_action_steps is None:
             self.n_action_steps = self.chunk_size
         if self.dtype not in DTYPES:
@@ -241,9 +252,10 @@ class VLActConfig(PreTrainedConfig, *FIELD_GROUPS):
         self.check_deployment()
         if self.nan_actions not in NAN_ACTIONS:
             raise ValueError(f"--policy.nan_actions: expected one of {NAN_ACTIONS}, found {self.nan_actions!r}")
+        self.check_loss_arithmetic()
         self._resolve_embodiment()
         self.use_layout_normalisation()
-        if self.caption_loss_weight < 0 or self.caption_batch_size < 1:
+        if self.setting("caption_loss_weight") < 0 or self.caption_batch_size < 1:
             raise ValueError(
                 "--policy.caption_loss_weight / --policy.caption_batch_size: expected >= 0 / >= 1, "
                 f"found {self.caption_loss_weight} / {self.caption_batch_size}"
@@ -281,6 +293,10 @@ class VLActConfig(PreTrainedConfig, *FIELD_GROUPS):
         if self.compile_mode not in COMPILE_MODES:
             raise ValueError(f"--policy.compile_mode: expected one of {COMPILE_MODES}, found {self.compile_mode!r}")
 
+    def setting(self, name: str):
+        """A recipe field's value: its own if set, else `recipe`'s (see recipes.py)."""
+        return recipe_setting(self, name)
+
     @property
     def active_inference_head(self) -> str:
         return self.inference_head or self.heads[0]
@@ -313,9 +329,16 @@ class VLActConfig(PreTrainedConfig, *FIELD_GROUPS):
             settle_embodiment(self)
 
     def use_layout_normalisation(self) -> None:
-        """Layout actions are scaled per embodiment by the layout itself; joints stay in radians."""
-        if self.uses_layout and self.normalization_mapping.get("ACTION") is not NormalizationMode.IDENTITY:
+        """Layout actions are scaled per embodiment by the layout itself (ACTION: IDENTITY; joints stay in
+        radians). The mode it replaces is kept and comes back when the run turns out native: a mixture
+        checkpoint's config.json holds MEAN_STD for the fine-tuning run that leaves its table behind."""
+        current = self.normalization_mapping.get("ACTION")
+        if self.uses_layout and current is not NormalizationMode.IDENTITY:
+            self.native_action_normalisation = current  # not a field: never written to config.json
             self.normalization_mapping = {**self.normalization_mapping, "ACTION": NormalizationMode.IDENTITY}
+        native = getattr(self, "native_action_normalisation", None)
+        if not self.uses_layout and native is not None and current is not native:
+            self.normalization_mapping = {**self.normalization_mapping, "ACTION": native}
 
     @property
     def action_mode(self) -> str:
@@ -370,4 +393,5 @@ class VLActConfig(PreTrainedConfig, *FIELD_GROUPS):
         return None
 
 
-check_field_names(HEADS, {f.name for f in dataclasses.fields(PreTrainedConfig)} | set(VLActConfig.__annotations__))
+check_field_names(HEADS, {f.name for f in dataclasses.fields(PreTrainedConfig)} | set(VLActConfig.__annotations__)
+                  | {f.name for f in dataclasses.fields(LossFields)})

@@ -98,7 +98,7 @@ def vlact_model_card(config, layout, cfg=None, dataset_repo_id: str | None = Non
         f"- frozen: vision encoder {config.freeze_vision_encoder}, lower LLM layers {config.freeze_llm_layers}",
         f"- learning rates: heads {config.optimizer_lr}, backbone {config.optimizer_lr_backbone}",
         f"- caption co-training: {config.caption_data or 'none'}"
-        + (f" (weight {config.caption_loss_weight})" if config.caption_data else ""),
+        + (f" (weight {config.setting('caption_loss_weight')})" if config.caption_data else ""),
         f"- wrap-aware loss on absolute joints: {config.wrap_loss}",
     ]
     datasets = [dataset_repo_id] if dataset_repo_id else []

@@ -25,23 +25,40 @@ class ActionHead(nn.Module, ABC):
     embeddings (`query_embeddings`, (n_queries, D)). The policy appends every owner's queries to
     the prompt, one block per head in `--policy.heads` order, and tells each head its slice of z
     (`query_positions`, counted from the end; see `queries.py`): z[:, head.query_positions].
+    `query_mode`: "observed", the embeddings are added to the placeholders' states at the first
+    trainable LLM layer, or "injected", they replace them there.
     `compile_targets`: the methods `--policy.compile_model` compiles (none by default).
     """
 
     n_queries: int = 0
     query_positions: slice = slice(0, 0)
+    query_mode: str = "observed"
     compile_targets: tuple[str, ...] = ()
     is_flow: bool = False  # integrates a velocity field at inference (PI, GR00T): RTC applies
 
+    @classmethod
+    def shape_mismatch_hint(cls, key: str, saved: tuple, wanted: tuple) -> str | None:
+        """What to pass when the checkpoint's tensor `key` (relative to the head) has shape `saved`
+        and this head's has `wanted`; None: the generic advice (a fresh head) applies."""
+        return None
+
     @abstractmethod
     def loss(self, z: Tensor, z_mask: Tensor, targets, inputs: HeadInputs) -> Tensor:
-        """Per-sample training loss (B,): each sample's mean over its own supervised elements
-        (`targets.valid`), plus the wrap-aware term on its absolute-joint elements. Unweighted:
-        the policy applies `targets.weight` and reduces over the batch."""
+        """Per-sample training loss (B,): its element losses reduced over the supervised elements
+        (`targets.valid`) by `targets.reduce` (`--policy.loss_normalization`), with the wrap-aware
+        term on absolute-joint elements. The mean of the (B,) values is the head's batch loss.
+        Unweighted: the policy applies `targets.weight` and takes the mean over the batch."""
 
     @abstractmethod
     def sample(self, z: Tensor, z_mask: Tensor, inputs: HeadInputs, noise: Tensor | None = None) -> Tensor:
         """Predicted chunk (B, chunk_size, action_dim) for inference (`noise`: flow heads' start)."""
+
+    def init_from_pretrained(self) -> dict | None:
+        """Fill the parts a fresh head takes from a pretrained model (PI: a Qwen3 language model's
+        layers) and return the report of what was loaded; None when the head has no such parts.
+        The policy calls it on every head it builds fresh: in a new run, and after loading a
+        checkpoint whose weights did not include the head (never on a restored head)."""
+        return None
 
 
 def per_sample_mean(values: Tensor, valid: Tensor) -> Tensor:
@@ -49,6 +66,18 @@ def per_sample_mean(values: Tensor, valid: Tensor) -> Tensor:
     valid = valid.to(values.dtype)
     dims = tuple(range(1, values.ndim))
     return (values * valid).sum(dims) / valid.sum(dims).clamp_min(1.0)
+
+
+def batch_element_shares(values: Tensor, valid: Tensor) -> Tensor:
+    """(N, ...) values and 0/1 weights -> (N,) shares whose mean is the sum of all valid elements
+    over the count of valid elements in the whole batch (0 if none): row n's sum x N / count. A
+    weight applied to each share afterwards sits in the numerator only (the authors' masked mean)."""
+    valid = valid.to(values.dtype)
+    dims = tuple(range(1, values.ndim))
+    return (values * valid).sum(dims) * values.shape[0] / valid.sum().clamp_min(1.0)
+
+
+REDUCTIONS = {"batch_elements": batch_element_shares, "per_sample": per_sample_mean}
 
 
 def init_linear(module: nn.Module) -> None:

@@ -1,12 +1,13 @@
 """Flow matching shared by the PI and GR00T heads (t = 1 is data, t = 0 is noise).
 
 Training: t = scale * (1 - s), s ~ Beta(alpha, beta); x_t = (1 - t) * noise + t * action;
-the head regresses the velocity action - noise (squared error, each sample's mean over its
-supervised elements, averaged over the R noise draws). R noise draws per sample reuse one
-backbone pass: the head's context (keys/values derived from z) is computed once and repeated.
-The wrap-aware term compares the one-step estimate of the clean action, x_t + (1 - t) v, with
-the target on joint elements, where t >= min_t (authors' code; the paper says "the final action
-prediction").
+the head regresses the velocity action - noise (squared error over the supervised elements of
+the R noise draws of every sample, reduced by `ActionTargets.reduce`, then averaged over the
+draws). R noise draws per sample reuse one backbone pass: the head's context (keys/values
+derived from z) is computed once and repeated. The wrap-aware term, added in either
+`wrap_form`, compares the one-step estimate of the clean action, x_t + (1 - t) v, with the
+target on joint elements, where t >= min_t (authors' code; the paper says "the final action
+prediction"), and is reduced over those elements on its own (the authors' second masked mean).
 Inference: Euler integration from noise at t = 0 to t = 1 in `steps` steps, same context,
 optionally steered by real-time chunking guidance (policies/vlact/rtc.py).
 """
@@ -19,7 +20,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from .base import ActionHead, HeadInputs, per_sample_mean
+from .base import ActionHead, HeadInputs
 from .spec import HeadFields
 from .wrap import WrapLoss, wrap_loss_from, wrap_term
 
@@ -100,12 +101,12 @@ class FlowHead(ActionHead):
         t = self.sample_time(actions.shape[0], actions.device)
         x_t = (1 - t[:, None, None]) * noise + t[:, None, None] * actions
         v = self.velocity(x_t, t, context).float()
-        loss = per_sample_mean((v - (actions - noise)) ** 2, valid)
+        loss = targets.reduce((v - (actions - noise)) ** 2, valid)
         if self.wrap is not None and targets.periodic is not None:
             clean = x_t + (1 - t[:, None, None]) * v  # one-step estimate of the clean action
             late = (t >= self.wrap.min_t).to(valid.dtype)[:, None, None]
             on_joints = valid * targets.periodic.repeat(draws, 1)[:, None, :] * late
-            loss = loss + wrap_term(self.wrap, clean, actions, on_joints)
+            loss = loss + wrap_term(self.wrap, clean, actions, on_joints, targets.reduce)
         return loss.view(draws, batch).mean(0)
 
     def sample(self, z: Tensor, z_mask: Tensor, inputs: HeadInputs, noise: Tensor | None = None,

@@ -41,18 +41,20 @@ class Attention(nn.Module):
 
 
 class TimeEmbedding(nn.Module):
-    """Flow time t in [0, 1] (B,) -> (B, dim): sinusoidal features then an MLP."""
+    """Flow time t in [0, 1] (B,) -> (B, dim): sin and cos of time_scale * t at dim / 2 frequencies
+    from 1 down to 1 / max_period (geometric), then an MLP."""
 
-    def __init__(self, dim: int, max_period: float = 100.0):
+    def __init__(self, dim: int, max_period: float = 100.0, time_scale: float = 1000.0):
         super().__init__()
         self.dim = dim
         self.max_period = max_period
+        self.time_scale = time_scale
         self.mlp = nn.Sequential(nn.Linear(dim, dim), nn.SiLU(), nn.Linear(dim, dim))
 
     def forward(self, t: Tensor) -> Tensor:
         half = self.dim // 2
         freqs = torch.exp(-math.log(self.max_period) * torch.arange(half, device=t.device) / half)
-        angles = 1000.0 * t.float()[:, None] * freqs[None]
+        angles = self.time_scale * t.float()[:, None] * freqs[None]
         return self.mlp(torch.cat([angles.sin(), angles.cos()], dim=-1))
 
 
