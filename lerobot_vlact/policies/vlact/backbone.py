@@ -11,11 +11,14 @@ Loading rules:
 
 The forward never computes `lm_head` logits: it runs the inner `Qwen3VLModel` only.
 
-Learned action queries (the OFT head's `query_embeddings`) replace the hidden states of the
-`<|action_query|>` positions at the input of the first trainable LLM layer (layer 0 when nothing
-is frozen). They travel as a keyword argument of the layer call, so gradient checkpointing
-recomputes the same replacement. Below that layer nothing requires grad, so frozen layers keep
-no activations; causal attention means no earlier position ever saw the placeholder rows.
+Action queries: the prompt ends with `<|action_query|>` placeholders, which pass through every
+LLM layer. At the input of the first trainable layer (layer 0 when nothing is frozen) the learned
+vectors of the query-owning heads (the OFT head's `query_embeddings`) are added to the
+placeholders' states ("observed": by then each has attended to the images and the instruction),
+or replace them ("injected", older checkpoints). They travel as keyword arguments of the layer
+call, so gradient checkpointing recomputes the same placement. Below that layer nothing requires
+grad, so frozen layers keep no activations; causal attention means no earlier position reads
+the query positions.
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ from .stored_config import stored_config_json
 
 PROMPT_CACHE_SIZE = 1024
 QUERY_KWARG = "vlact_action_queries"
+QUERY_MODE_KWARG = "vlact_query_mode"
 
 
 def to_device(tensor: Tensor, device: torch.device) -> Tensor:
@@ -48,12 +52,16 @@ def to_device(tensor: Tensor, device: torch.device) -> Tensor:
 
 
 def _place_queries(layer: nn.Module, args: tuple, kwargs: dict):
-    """Forward pre-hook of the query layer: the last K positions of its input become the queries."""
+    """Forward pre-hook of the query layer: the learned queries (K, D) are added to the last K
+    positions of its input ("observed") or replace them ("injected")."""
     queries = kwargs.get(QUERY_KWARG)
     if queries is None:
         return None
     hidden = args[0]
-    placed = torch.cat([hidden[:, : -queries.shape[0]], queries.to(hidden.dtype).expand(hidden.shape[0], -1, -1)], dim=1)
+    queries = queries.to(hidden.dtype)
+    if kwargs.get(QUERY_MODE_KWARG, "observed") == "observed":
+        queries = hidden[:, -queries.shape[0]:] + queries
+    placed = torch.cat([hidden[:, : -queries.shape[-2]], queries.expand(hidden.shape[0], -1, -1)], dim=1)
     return (placed, *args[1:]), kwargs
 
 
@@ -175,11 +183,12 @@ class QwenVLBackbone(nn.Module):
         return positions
 
     def run(self, input_ids: Tensor, mask: Tensor, images: Tensor | None, queries: Tensor | None = None,
-            position_ids: Tensor | None = None) -> Tensor:
+            position_ids: Tensor | None = None, query_mode: str = "observed") -> Tensor:
         """Last hidden states (B, L, D) of the inner model; images (N, 3, H, W) in [0, 1] fill the
-        <|image_pad|> runs in order of appearance (None for text-only); queries (K, D) replace the
-        last K positions at the query layer; position_ids: precomputed (3, B, L) or None."""
-        kwargs = {} if queries is None else {QUERY_KWARG: queries}
+        <|image_pad|> runs in order of appearance (None for text-only); queries (K, D) are added to
+        ("observed") or replace ("injected") the last K positions at the query layer;
+        position_ids: precomputed (3, B, L) or None."""
+        kwargs = {} if queries is None else {QUERY_KWARG: queries, QUERY_MODE_KWARG: query_mode}
         if position_ids is not None:
             kwargs["position_ids"] = position_ids
         if images is not None and images.shape[0] > 0:
@@ -195,8 +204,10 @@ class QwenVLBackbone(nn.Module):
         return out.last_hidden_state
 
     def forward(self, images: list[Tensor], prompts: list[str], n_queries: int, queries: Tensor | None = None,
-                sample_cameras: list[tuple[int, ...]] | None = None) -> tuple[Tensor, Tensor]:
-        """queries: (n_queries, D) learned embeddings of the query positions, or None (placeholders).
+                sample_cameras: list[tuple[int, ...]] | None = None,
+                query_mode: str = "observed") -> tuple[Tensor, Tensor]:
+        """queries: (n_queries, D) learned vectors of the query positions, or None (placeholders
+        only); query_mode: how they meet the placeholders' states (see `run`).
         sample_cameras: per sample, the indices into `images` of the cameras its prompt holds (a
         mixture of robots with different cameras), or None: every sample holds every camera.
         Token ids, mask and rotary positions are made on the host and copied once, asynchronously."""
@@ -210,7 +221,7 @@ class QwenVLBackbone(nn.Module):
             stacked = torch.stack(images, dim=1).flatten(0, 1)
         else:
             stacked = torch.stack([images[c][b] for b, cameras in enumerate(sample_cameras) for c in cameras])
-        return self.run(input_ids, mask, stacked, queries, positions), mask
+        return self.run(input_ids, mask, stacked, queries, positions, query_mode), mask
 
     def caption_loss(self, input_ids: Tensor, mask: Tensor, labels: Tensor, images: Tensor | None) -> Tensor:
         """The VLM's own next-token cross-entropy; `lm_head` runs only at supervised positions."""

@@ -1,9 +1,13 @@
 """OFT head: K action-query tokens in the prompt; an MLP maps each query's hidden state to an action.
 
 Paper (appendix "Details of Action Heads"): a_hat_{t+k} = g(h_k), trained with L1, one pass.
-The K queries are K distinct learned embeddings owned by the head (`query_embeddings`): the
-backbone places them at the query positions of its first trainable layer, so they train
-whatever is frozen below and are re-initialised with the head.
+The prompt ends with K `<|action_query|>` placeholders, which pass through every LLM layer as
+the paper's appended query tokens and the authors' repeated placeholder token do, so by the first
+trainable layer each query has attended to the images and the instruction. There the head's K
+learned vectors (`query_embeddings`, zero at init: the start is the authors' placeholders) are
+added to the query states (`oft_query_mode="observed"`). They train whatever is frozen below and
+are re-initialised with the head. `"injected"` (checkpoints written before the field) replaces
+the query states with them instead, so the queries see the observation only from that layer up.
 With `oft_use_state` (off by default: the paper's OFT reads no state) the normalised
 proprioceptive state, projected per embodiment, is added to every query's hidden state before
 the MLP, as OpenVLA-OFT's proprio input does for LIBERO.
@@ -11,26 +15,50 @@ the MLP, as OpenVLA-OFT's proprio input does for LIBERO.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
 
-from .base import ActionHead, HeadInputs, init_linear, per_sample_mean
+from .base import ActionHead, HeadInputs, init_linear
 from .embodiment_linear import EmbodimentLinear
 from .spec import HeadFields
-from .wrap import WrapLoss, wrap_loss_from, wrap_term
+from .wrap import WrapLoss, blended_error, wrap_loss_from, wrap_term
+
+logger = logging.getLogger(__name__)
+OFT_QUERY_MODES = ("observed", "injected")
 
 
 @dataclass
 class OFTFields(HeadFields):
     """oft_hidden_dim: width of the OFT MLP (the paper: 5120 for the 2560-wide 4B backbone).
     oft_num_blocks: residual blocks in the OFT MLP (the paper: 2).
-    oft_use_state: add the projected `observation.state` to the query states (off: the paper)."""
+    oft_use_state: add the projected `observation.state` to the query states (off: the paper).
+    oft_query_mode: "observed" (the placeholders' states at the first trainable layer plus the
+    learned vectors) or "injected" (the learned vectors replace them). Unset (None) is
+    "observed", except when restoring a checkpoint whose config.json predates this field: it was
+    trained "injected" and is rebuilt so (`adopt_stored`). A policy records the mode it was built
+    with."""
 
     oft_hidden_dim: int = 5120
     oft_num_blocks: int = 2
     oft_use_state: bool = False
+    oft_query_mode: str | None = None
+
+    def check(self) -> None:
+        if self.oft_query_mode not in (None, *OFT_QUERY_MODES):
+            raise ValueError(f"--policy.oft_query_mode: expected one of {list(OFT_QUERY_MODES)}, "
+                             f"found {self.oft_query_mode!r}")
+
+    def adopt_stored(self, stored: dict) -> None:
+        """A checkpoint written before `oft_query_mode` existed injected its queries; a value set
+        for this run is kept."""
+        predates_field = "oft" in stored.get("heads", []) and "oft_query_mode" not in stored
+        if self.oft_query_mode is None and predates_field and "oft" in self.heads:
+            logger.info("OFT head: the checkpoint's config.json predates oft_query_mode; rebuilding the "
+                        "injected queries it was trained with")
+            self.oft_query_mode = "injected"
 
 
 class ResidualBlock(nn.Module):
@@ -50,9 +78,11 @@ class OFTHead(ActionHead):
     compile_targets = ("forward",)
 
     def __init__(self, input_dim: int, hidden_dim: int, num_blocks: int, chunk_size: int, action_dim: int,
-                 wrap: WrapLoss | None = None, state_dim: int = 0, num_embodiments: int = 1):
+                 wrap: WrapLoss | None = None, state_dim: int = 0, num_embodiments: int = 1,
+                 query_mode: str = "observed"):
         super().__init__()
         self.n_queries = chunk_size
+        self.query_mode = query_mode
         self.query_positions = slice(-chunk_size, None)  # alone; the policy assigns its own slice
         self.wrap = wrap
         self.query_embeddings = nn.Parameter(torch.empty(chunk_size, input_dim))
@@ -65,7 +95,10 @@ class OFTHead(ActionHead):
             nn.Linear(hidden_dim, action_dim),
         )
         init_linear(self)
-        nn.init.trunc_normal_(self.query_embeddings, std=0.02)
+        if query_mode == "observed":
+            nn.init.zeros_(self.query_embeddings)
+        else:
+            nn.init.trunc_normal_(self.query_embeddings, std=0.02)
         self.state_in = EmbodimentLinear(num_embodiments, state_dim, input_dim) if state_dim else None
 
     def forward(self, z: Tensor, inputs: HeadInputs | None = None) -> Tensor:
@@ -80,17 +113,26 @@ class OFTHead(ActionHead):
         return self.mlp(queries)
 
     def loss(self, z: Tensor, z_mask: Tensor, targets, inputs: HeadInputs) -> Tensor:
+        """L1 over the supervised elements; on joint elements the wrap term replaces it (the
+        authors' form) or is added to it (L_total = L_action + L_wrap)."""
         prediction = self(z, inputs)
-        loss = per_sample_mean((prediction - targets.actions).abs(), targets.valid)
-        if self.wrap is not None and targets.periodic is not None:  # L_total = L_action + L_wrap
-            on_joints = targets.valid * targets.periodic[:, None, :]
-            loss = loss + wrap_term(self.wrap, prediction, targets.actions, on_joints)
-        return loss
+        error = (prediction - targets.actions).abs()
+        if self.wrap is None or targets.periodic is None:
+            return targets.reduce(error, targets.valid)
+        on_joints = targets.valid * targets.periodic[:, None, :]
+        if self.wrap.replaces_oft_l1:
+            error = torch.where(on_joints.bool(), blended_error(self.wrap, prediction, targets.actions), error)
+            return targets.reduce(error, targets.valid)
+        return targets.reduce(error, targets.valid) + wrap_term(self.wrap, prediction, targets.actions, on_joints,
+                                                                targets.reduce)
 
     def sample(self, z: Tensor, z_mask: Tensor, inputs: HeadInputs, noise: Tensor | None = None) -> Tensor:
         return self(z, inputs)
 
 
 def build_oft(config, z_dim: int, state_dim: int, num_embodiments: int) -> OFTHead:
+    if config.oft_query_mode is None:  # unset: the placeholders through every layer, recorded
+        config.oft_query_mode = "observed"
     return OFTHead(z_dim, config.oft_hidden_dim, config.oft_num_blocks, config.chunk_size, config.action_dim,
-                   wrap_loss_from(config), state_dim if config.oft_use_state else 0, num_embodiments)
+                   wrap_loss_from(config), state_dim if config.oft_use_state else 0, num_embodiments,
+                   config.oft_query_mode)

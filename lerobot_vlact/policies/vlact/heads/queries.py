@@ -29,6 +29,16 @@ def assign_query_positions(heads: Mapping[str, ActionHead]) -> int:
     return total
 
 
+def query_placement(heads: Mapping[str, ActionHead]) -> str:
+    """How the owners' embeddings meet the placeholders' states at the first trainable layer:
+    "observed" (added to them) or "injected" (replacing them); every owner must agree."""
+    modes = {head.query_mode for head in heads.values() if head.n_queries}
+    if len(modes) > 1:
+        raise ValueError(f"heads owning action queries: expected one query mode, found {sorted(modes)} "
+                         "(set --policy.oft_query_mode)")
+    return modes.pop() if modes else "observed"
+
+
 def query_embeddings(heads: Mapping[str, ActionHead]) -> Tensor | None:
     """(block length, D) every owner's `query_embeddings` in block order, or None without owners."""
     owned = [head.query_embeddings for head in heads.values() if head.n_queries]
