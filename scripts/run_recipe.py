@@ -56,7 +56,8 @@ def scale_arguments(command: str, scale: dict) -> list[str]:
     program = command.split()[0]
     size, steps = scale["size"], scale["steps"]
     heads = ["--policy.dtype=float32", "--policy.device=cpu", "--policy.oft_hidden_dim=128", "--policy.pi_width=64",
-             "--policy.pi_depth=2", "--policy.pi_heads=4", "--policy.pi_mlp_dim=128", "--policy.gr00t_width=64",
+             "--policy.pi_depth=2", "--policy.pi_heads=4", "--policy.pi_kv_heads=2", "--policy.pi_head_dim=16",
+             "--policy.pi_mlp_dim=128", "--policy.gr00t_width=64",
              "--policy.gr00t_depth=2", "--policy.gr00t_heads=4", "--policy.chunk_size=10", "--policy.n_action_steps=10",
              "--policy.optimizer_lr=1e-3", "--policy.optimizer_lr_backbone=1e-4", "--policy.scheduler_warmup_steps=10",
              "--batch_size=8", "--num_workers=1", f"--log_freq={min(10, steps)}", "--wandb.enable=false"]

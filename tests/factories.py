@@ -73,7 +73,7 @@ def make_batch(batch_size: int = 2, seed: int = 0, with_action: bool = True) -> 
 
 
 TINY_HEADS = dict(
-    pi_width=32, pi_depth=2, pi_heads=4, pi_mlp_dim=64,
+    pi_width=32, pi_depth=2, pi_heads=4, pi_mlp_dim=64, pi_kv_heads=2, pi_head_dim=8,
     gr00t_width=32, gr00t_depth=2, gr00t_heads=4,
 )
 TINY_HEAD_FLAGS = [f"--policy.{name}={value}" for name, value in TINY_HEADS.items()]  # the same, for lerobot-train
@@ -172,3 +172,21 @@ def grant_hub_access(monkeypatch, user: str = "someone") -> None:
     monkeypatch.setattr(f"{module}.constants", SimpleNamespace(HF_HUB_OFFLINE=False, ENDPOINT="https://hub.invalid"))
     monkeypatch.setattr(f"{module}.get_token", lambda: "hf_test_token")
     monkeypatch.setattr(HfApi, "whoami", lambda api, token=None, **kw: {"name": user})
+
+
+def make_tiny_qwen3_lm(folder: Path, seed: int = 7, mlp: int = 48):
+    """A tiny random Qwen3ForCausalLM saved to `folder` (32 wide, 2 layers, 4 heads, 2 KV heads of 8, MLP `mlp`),
+    its norms randomised too, so that a norm left at its initial ones would show; returns its state dict."""
+    from transformers import Qwen3Config, Qwen3ForCausalLM
+
+    torch.manual_seed(seed)
+    config = Qwen3Config(hidden_size=32, intermediate_size=mlp, num_hidden_layers=2, num_attention_heads=4,
+                         num_key_value_heads=2, head_dim=8, vocab_size=64, tie_word_embeddings=True)
+    lm = Qwen3ForCausalLM(config)
+    with torch.no_grad():
+        for name, param in lm.named_parameters():
+            if name.endswith("norm.weight"):
+                param.copy_(1 + 0.1 * torch.randn_like(param))
+    lm.save_pretrained(folder)
+    return {k: v.clone() for k, v in lm.state_dict().items()}
+

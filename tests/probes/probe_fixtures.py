@@ -35,7 +35,8 @@ AGILEX_CAMERAS = {"observation.images.cam_high": "observation.images.cam0",
                   "observation.images.cam_left_wrist": "observation.images.cam1"}
 SMALL_POLICY = ["--policy.dtype=float32", "--policy.device=cpu", "--policy.push_to_hub=false", "--policy.chunk_size=4",
                 "--policy.n_action_steps=4", "--policy.oft_hidden_dim=32", "--policy.image_size=[32,32]",
-                "--policy.pi_width=32", "--policy.pi_depth=2", "--policy.pi_heads=4", "--policy.pi_mlp_dim=64",
+                "--policy.pi_width=32", "--policy.pi_depth=2", "--policy.pi_heads=4", "--policy.pi_kv_heads=2",
+                "--policy.pi_head_dim=8", "--policy.pi_mlp_dim=64",
                 "--policy.gr00t_width=32", "--policy.gr00t_depth=2", "--policy.gr00t_heads=4"]
 TRAIN_LOOP = ["--steps=1", "--batch_size=2", "--num_workers=0", "--save_freq=1", "--log_freq=1", "--wandb.enable=false"]
 

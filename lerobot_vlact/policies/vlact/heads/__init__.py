@@ -10,7 +10,8 @@ from .spec import HeadFields, HeadSpec
 from .gr00t import GR00THead  # after the contract's names (see above)
 from .oft import OFTHead
 from .pi import PIHead
+from .pi_qwen3 import PIQwen3Head
 from .registry import FLOW_HEADS, HEAD_NAMES, HEADS
 
 __all__ = ["FLOW_HEADS", "HEADS", "HEAD_NAMES", "ActionHead", "GR00THead", "HeadFields", "HeadInputs", "HeadSpec",
-           "OFTHead", "PIHead"]
+           "OFTHead", "PIHead", "PIQwen3Head"]

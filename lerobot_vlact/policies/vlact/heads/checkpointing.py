@@ -12,11 +12,14 @@ from torch import Tensor, nn
 from torch.utils.checkpoint import checkpoint
 
 
-def run_blocks(blocks: nn.ModuleList, x: Tensor, cond: Tensor, kvs: list, mask: Tensor, recompute: bool) -> Tensor:
-    """x -> block(x, cond, kv_i, mask) for each block i in order (kv_i: its precomputed keys/values)."""
+def run_blocks(blocks: nn.ModuleList, x: Tensor, cond: Tensor, kvs: list, mask: Tensor, recompute: bool,
+               *shared: Tensor) -> Tensor:
+    """x -> block(x, cond, kv_i, mask, *shared) for each block i in order (kv_i: its precomputed
+    keys/values; `shared`: tensors every block reads, such as the PI expert's rotary cos/sin)."""
     recompute = recompute and torch.is_grad_enabled()
     for block, kv in zip(blocks, kvs):
-        x = checkpoint(block, x, cond, kv, mask, use_reentrant=False) if recompute else block(x, cond, kv, mask)
+        args = (x, cond, kv, mask, *shared)
+        x = checkpoint(block, *args, use_reentrant=False) if recompute else block(*args)
     return x
 
 
