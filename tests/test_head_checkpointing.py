@@ -30,7 +30,7 @@ def test_head_checkpointing_gives_the_same_loss_and_gradients(tiny_vlm, monkeypa
     loss, grads = loss_and_grads(tiny_vlm, enabled=False)
     assert recomputed == []
     loss_ckpt, grads_ckpt = loss_and_grads(tiny_vlm, enabled=True)
-    assert sorted(set(recomputed)) == ["DiTBlock", "ExpertLayer"] and len(recomputed) == 2 + 2  # depth 2 each
+    assert sorted(set(recomputed)) == ["DiTBlock", "Qwen3ExpertLayer"] and len(recomputed) == 2 + 2  # depth 2 each
     torch.testing.assert_close(loss_ckpt, loss, rtol=1e-6, atol=1e-7)
     assert grads.keys() == grads_ckpt.keys()
     heads = [n for n in grads if n.startswith("heads.")]

@@ -116,7 +116,8 @@ def test_two_query_owning_heads_get_their_own_positions():
 
 
 def test_a_single_owner_keeps_todays_queries_and_names(tiny_vlm):
-    policy = VLActPolicy(make_config(tiny_vlm, heads=["pi", "oft"], pi_width=16, pi_depth=1, pi_heads=2, pi_mlp_dim=16))
+    policy = VLActPolicy(make_config(tiny_vlm, heads=["pi", "oft"], pi_width=16, pi_depth=1, pi_heads=2, pi_mlp_dim=16,
+                                       pi_kv_heads=1, pi_head_dim=8))
     assert policy.n_queries == 4 and policy.heads["oft"].query_positions == slice(-4, None)
     assert query_embeddings(policy.heads) is policy.heads["oft"].query_embeddings
     ids, _ = policy.backbone.tokenize(["franka: pick"], 2, policy.n_queries)

@@ -73,7 +73,11 @@ def test_eval_split_logs_the_held_out_loss_and_native_l1_of_each_head(tiny_vlm, 
     # L1 in the dataset's units: mean |predicted - recorded| over every element of every unpadded step.
     l1 = (native - recorded).abs()[valid].sum() / valid.sum()
     assert logged["l1_oft"] == pytest.approx(l1.item(), rel=1e-4)
-    if not layout:  # OFT's loss on mean/std-normalised actions: per frame the mean |error|, then over frames
-        per_frame = [((normalised[i] - normalised_truth[i]).abs()[valid[i]]).mean() for i in range(len(valid))]
+    if not layout:
+        # OFT's loss on mean/std-normalised actions under the authors' arithmetic (the defaults): padded
+        # steps are supervised on LeRobot's repeat of the last action, and every frame has the same
+        # 7 x CHUNK elements, so the batch-element mean is the mean over frames of each frame's mean |error|
+        per_frame = [(normalised[i] - normalised_truth[i]).abs().mean() for i in range(len(valid))]
+        assert pad.any()  # the held-out episode's last frames reach past its end
         assert logged["loss_oft"] == pytest.approx(torch.stack(per_frame).mean().item(), rel=1e-4)
     assert 0 < logged["loss_oft"] < 100

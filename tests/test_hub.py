@@ -65,7 +65,7 @@ def test_push_to_hub_round_trip(tiny_vlm, libero_demo, tmp_path, monkeypatch):
         "--policy.type=vlact", f"--policy.vlm_name_or_path={tiny_vlm}", "--policy.dtype=float32",
         "--policy.device=cpu", "--policy.chunk_size=4", "--policy.n_action_steps=4", "--policy.oft_hidden_dim=64",
         "--policy.image_size=[64,64]", "--policy.heads=[oft,pi]", "--policy.pi_width=32", "--policy.pi_depth=2",
-        "--policy.pi_heads=4", "--policy.pi_mlp_dim=64", "--policy.inference_head=pi",
+        "--policy.pi_heads=4", "--policy.pi_mlp_dim=64", "--policy.pi_kv_heads=2", "--policy.inference_head=pi",
         "--policy.push_to_hub=true", "--policy.repo_id=someone/vlact-libero-tiny",
         "--dataset.repo_id=local/libero_demo", f"--dataset.root={libero_demo}", f"--output_dir={out}",
         "--steps=2", "--batch_size=2", "--num_workers=0", "--save_freq=2", "--wandb.enable=false",

@@ -123,7 +123,7 @@ def lora_run(tiny_vlm, libero_demo, tmp_path_factory) -> Path:
     """Stock lerobot-train: a short full run as the base, then 3 LoRA steps with a fresh OFT head."""
     runs = tmp_path_factory.mktemp("lora_runs")
     heads = ["--policy.heads=[oft,pi]", "--policy.pi_width=32", "--policy.pi_depth=2", "--policy.pi_heads=4",
-             "--policy.pi_mlp_dim=64"]
+             "--policy.pi_mlp_dim=64", "--policy.pi_kv_heads=2"]
     run(train_command(tiny_vlm, libero_demo, runs / "base", *SHORT_SCHEDULE, *heads, steps=1, image=64))
     base = runs / "base" / "checkpoints" / "last" / "pretrained_model"
     out = runs / "lora"

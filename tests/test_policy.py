@@ -37,8 +37,8 @@ def test_oft_overfits_one_batch(policy_and_processors):
     assert info["loss_oft"] < 0.1 * first, (first, info["loss_oft"])
 
 
-def test_padded_steps_do_not_count(policy_and_processors):
-    policy, pre, _ = policy_and_processors
+def test_padded_steps_do_not_count(tiny_vlm):
+    policy, pre, _ = make_policy(tiny_vlm, supervise_padded_steps=False)
     batch = pre(make_batch())
     batch["action_is_pad"][:, -1] = True
     loss, _ = policy.forward(batch)

@@ -231,7 +231,7 @@ def test_stock_fine_tuning_of_a_mixture_checkpoint_on_a_robot_its_table_names(ti
          f"--output_dir={tmp_path / 'pre'}", "--steps=2", "--save_freq=2", *TINY])
     model = tmp_path / "pre" / "checkpoints" / "last" / "pretrained_model"
     rename = '--rename_map={"observation.images.front": "observation.images.cam0", "observation.images.wrist": "observation.images.cam1"}'
-    log = run([str(BIN / "lerobot-train"), f"--policy.path={model}", "--dataset.repo_id=local/so100",
+    log = run([str(BIN / "lerobot-train"), f"--policy.path={model}", "--policy.action_layout=true", "--dataset.repo_id=local/so100",
                f"--dataset.root={so100_like(tmp_path / 'b', 'so100_follower', 1)}", rename,
                f"--output_dir={tmp_path / 'tuned'}", "--steps=2", "--save_freq=2", *TINY])
     assert "acting embodiment 'so100_follower' -> 'so100_joints' (from the checkpoint's embodiment table)" in log

@@ -54,7 +54,7 @@ def train_steps(policy, batch, steps, lr=1e-3):
 
 # ---- shallow-layer protection ---------------------------------------------------------------
 def test_frozen_parameters_stay_bit_identical_and_trainable_ones_change(tiny_vlm):
-    policy, pre = build(tiny_vlm, freeze_vision_encoder=True, freeze_llm_layers=0.5)
+    policy, pre = build(tiny_vlm, freeze_vision_encoder=True, freeze_llm_layers=0.5, freeze_embeddings=True)
     before = {k: v.clone() for k, v in policy.named_parameters()}
     train_steps(policy, pre(make_batch()), 3)
     language = policy.backbone.vlm.model.language_model
@@ -84,7 +84,7 @@ def test_frozen_modules_stay_in_eval_mode_and_out_of_the_optimizer(tiny_vlm):
 
 
 def test_frozen_bottom_keeps_no_activations_for_backward(tiny_vlm):
-    policy, pre = build(tiny_vlm, freeze_vision_encoder=True, freeze_llm_layers=1)
+    policy, pre = build(tiny_vlm, freeze_vision_encoder=True, freeze_llm_layers=1, freeze_embeddings=True)
     layers = policy.backbone.vlm.model.language_model.layers
     outputs = {}
     for index in (0, 1):

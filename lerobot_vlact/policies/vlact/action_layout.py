@@ -28,6 +28,7 @@ from lerobot_vlact.embodiments import LAYOUT_DIM, Embodiment, LayoutTransform, f
 from lerobot_vlact.processors.prompt import EMBODIMENT_INDEX_KEY
 
 from .embodiment_choice import settle_embodiment
+from .heads.base import REDUCTIONS
 
 
 @dataclass
@@ -35,10 +36,17 @@ class ActionTargets:
     """What every head's loss reads. B samples, T chunk steps, D predicted dims."""
 
     actions: Tensor  # (B, T, D) float32, 0 where unsupervised
-    valid: Tensor  # (B, T, D) float32: 1 where a target counts (not padding, an active slot, finite)
+    valid: Tensor  # (B, T, D) float32: 1 where a target counts (an active slot, finite, and not a
+    #                padded step unless --policy.supervise_padded_steps)
     weight: Tensor  # (B,) float32: mixture weight x embodiment loss weight
     periodic: Tensor | None  # (B, D) bool on absolute-joint slots; None when the wrap loss cannot apply
     embodiment_id: Tensor  # (B,) long index into the table
+    normalization: str = "batch_elements"  # --policy.loss_normalization
+
+    def reduce(self, values: Tensor, mask: Tensor) -> Tensor:
+        """(N, ...) element losses and 0/1 mask (N may be B times the flow heads' noise draws) ->
+        (N,) per-sample losses whose mean is the batch loss under `normalization`."""
+        return REDUCTIONS[self.normalization](values, mask)
 
 
 class ActionLayout(nn.Module):
@@ -71,6 +79,7 @@ class ActionLayout(nn.Module):
         self.register_buffer("dim_masks", torch.stack(masks), persistent=False)
         self.register_buffer("periodic_masks", torch.stack(periodic), persistent=False)
         self.wrap = bool(config.wrap_loss) and bool(self.periodic_masks.any())
+        self.normalization, self.supervise_padded = config.loss_normalization, config.supervise_padded_steps
         self.register_buffer("loss_weights", self._loss_weights(config.embodiment_loss_weights), persistent=False)
         if self.acting is not None:
             if self.fps is None and "eef" in self.acting.kinds:
@@ -119,7 +128,9 @@ class ActionLayout(nn.Module):
 
     # ---- training ------------------------------------------------------------------------------
     def targets(self, batch: dict, chunk_size: int) -> ActionTargets:
-        """The targets of a preprocessed training batch (B, chunk_size, native or 20 dims)."""
+        """The targets of a preprocessed training batch (B, chunk_size, native or 20 dims). Padded
+        steps hold LeRobot's repeat of the episode's last action; they count unless
+        `supervise_padded_steps` is off."""
         actions = batch[ACTION].float()
         if actions.ndim != 3 or tuple(actions.shape[1:]) != (chunk_size, self.input_dim):
             raise ValueError(f"'{ACTION}': expected (B, {chunk_size}, {self.input_dim}), found {tuple(actions.shape)}")
@@ -135,10 +146,11 @@ class ActionLayout(nn.Module):
             if self.mode == "robot":
                 actions = self.to_layout(actions)
         valid = torch.isfinite(actions) & self.dim_masks[ids][:, None, :]
-        if f"{ACTION}_is_pad" in batch:
+        if f"{ACTION}_is_pad" in batch and not self.supervise_padded:
             valid = valid & ~batch[f"{ACTION}_is_pad"][..., None]
         periodic = self.periodic_masks[ids] if self.wrap else None
-        return ActionTargets(torch.where(valid, actions, 0.0), valid.float(), weight, periodic, ids)
+        return ActionTargets(torch.where(valid, actions, 0.0), valid.float(), weight, periodic, ids,
+                             self.normalization)
 
     def to_layout(self, native: Tensor) -> Tensor:
         """(..., native dims) of the acting embodiment -> (..., 20) (native mode: as is)."""

@@ -49,12 +49,9 @@ class HeldOutMetrics:
             raw_state: Tensor | None) -> None:
         """One held-out batch: `losses` (B,) per head, `chunks` (B, T, D) each head's prediction."""
         recorded = batch[ACTION].float()
-        if self.units == "layout":
-            valid = targets.valid.bool()
-        else:
-            valid = torch.isfinite(recorded)
-            if f"{ACTION}_is_pad" in batch:
-                valid = valid & ~batch[f"{ACTION}_is_pad"][..., None]
+        valid = targets.valid.bool() if self.units == "layout" else torch.isfinite(recorded)
+        if f"{ACTION}_is_pad" in batch:  # left out even where --policy.supervise_padded_steps trains on them
+            valid = valid & ~batch[f"{ACTION}_is_pad"][..., None]
         self.unnormalize.to(recorded.device)
         truth = torch.nan_to_num(self._actions(recorded))
         self.frames += recorded.shape[0]

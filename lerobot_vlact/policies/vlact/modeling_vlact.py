@@ -1,9 +1,11 @@
 """`VLActPolicy`: cameras + prompt -> Qwen3-VL once -> z -> every head's per-sample loss -> weighted mean.
 
 Training: the action layout turns the batch into targets (actions, validity, per-sample weights);
-one backbone pass gives z; each head's loss is each sample's mean over its own supervised
-elements (+ the wrap-aware term on joints); the per-sample total is weighted by the sample's
-mixture and embodiment weights, and the batch loss is its mean over the batch (+ w * L_caption).
+one backbone pass gives z; each head reduces its element losses (+ the wrap-aware term on
+joints) to per-sample losses whose mean is its batch loss (`--policy.loss_normalization`: over
+the batch's supervised elements, or each sample's own); the per-sample total is weighted by the
+sample's mixture and embodiment weights, and the batch loss is its mean over the batch
+(+ w * L_caption).
 Inference: the same single backbone pass, then the inference head (flow heads integrate their
 velocity field over `flow_steps`, reusing z and the keys/values derived from it).
 """
@@ -40,12 +42,13 @@ from .freezing import freeze_backbone
 from .heads.base import HeadInputs
 from .held_out import HeldOutMetrics
 from .heads.checkpointing import enable_head_checkpointing
-from .heads.queries import assign_query_positions, query_embeddings
+from .heads.queries import assign_query_positions, query_embeddings, query_placement
 from .heads.registry import FLOW_HEADS, HEADS
 from .hub_access import check_push_access
 from .model_card import vlact_model_card
 from .peft_targets import default_peft_targets
 from .rtc import prefix_guidance, rtc_processor_for
+from .recipes import recipe_lines
 from .stage_policy import report_inherited
 from .training_start import adopt_dataset, log_changes
 from .stored_config import adopt_stored_head_fields
@@ -66,17 +69,18 @@ class VLActPolicy(PreTrainedPolicy):
         self.starts_training_run = dataset_meta is not None
         if self.starts_training_run:
             check_push_access(config)  # before any work: LeRobot pushes only after the last step
-            changes = report_inherited(config) + adopt_dataset(config, dataset_meta)
+            adopted = adopt_dataset(config, dataset_meta)  # first: it settles the action space reported on
+            changes = report_inherited(config) + adopted
             log_changes(changes, config.pretrained_path or "scratch")
+            logger.info("VLAct recipe settings: %s", "; ".join(recipe_lines(config)))
         self.layout = ActionLayout(config)
         mixture_cameras = config.mixture_cameras if config.action_mode == "mixture" else None
         self.camera_sets = CameraSets(config.camera_keys, self.layout.names, mixture_cameras)
         # LeRobot's `--eval_steps` on a held-out split: per-head metrics beside its eval_loss.
         self.held_out = HeldOutMetrics(config, dataset_stats, self.layout) if self.starts_training_run else None
         self.backbone = QwenVLBackbone(config)
-        self.frozen_modules = freeze_backbone(
-            self.backbone.vlm, config.freeze_vision_encoder, config.freeze_llm_layers, config.freeze_embeddings
-        )
+        self.frozen_modules = freeze_backbone(self.backbone.vlm, config.freeze_vision_encoder,
+                                              config.freeze_llm_layers, config.setting("freeze_embeddings"))
         state = config.input_features.get(OBS_STATE)
         state_dim = state.shape[0] if state is not None else 0
         self.heads = nn.ModuleDict({
@@ -85,6 +89,10 @@ class VLActPolicy(PreTrainedPolicy):
         })
         # Every query-owning head's block of action-query tokens ends the prompt, whichever head reads.
         self.n_queries = assign_query_positions(self.heads)
+        self.query_mode = query_placement(self.heads)
+        self.head_init_report: dict[str, dict] = {}
+        if config.pretrained_path is None:  # a new policy: every head is fresh (else see _load_as_safetensor)
+            self._init_fresh_heads(list(self.heads))
         self._caption_stream: CaptionStream | None = None
         self._training_steps = 0
         self._acting_head_said = False
@@ -120,7 +128,16 @@ class VLActPolicy(PreTrainedPolicy):
             model, model_file, device, backbone_only, fresh_on_new_head_set=model.starts_training_run
         )
         model.config.reset_heads = False  # applied; this run's checkpoints reload their own heads
+        if not model.config.use_peft:  # under an adapter the heads come from the adapter
+            model._init_fresh_heads(sorted({k.split(".")[1] for k in model.load_report["initialised"]}))
         return model
+
+    def _init_fresh_heads(self, names: list[str]) -> None:
+        """Each named (freshly built) head's pretrained parts, reported in `head_init_report`."""
+        for name in names:
+            report = self.heads[name].init_from_pretrained()
+            if report is not None:
+                self.head_init_report[name] = report
 
     def _save_pretrained(self, save_directory: Path, state_dict: dict | None = None) -> None:
         """LeRobot's config.json + model.safetensors (never with non-finite weights), the tokenizer
@@ -199,7 +216,8 @@ class VLActPolicy(PreTrainedPolicy):
             for image in self._cameras(batch, keys)
         ]
         prompts = [format_prompt(self.layout.names[e], text) for e, text in zip(embodiments, instructions)]
-        return self.backbone(images, prompts, self.n_queries, query_embeddings(self.heads), per_sample)
+        return self.backbone(images, prompts, self.n_queries, query_embeddings(self.heads), per_sample,
+                             self.query_mode)
 
     def _head_inputs(self, batch: dict, embodiment_id: Tensor) -> HeadInputs:
         return HeadInputs(state=batch.get(OBS_STATE), embodiment_id=embodiment_id)
@@ -222,10 +240,11 @@ class VLActPolicy(PreTrainedPolicy):
         weighted = per_sample * targets.weight
         logged = {f"loss_{name}": (loss * targets.weight).mean() for name, loss in per_head.items()}
         caption = None
-        if self.training and self.config.caption_data and self.config.caption_loss_weight > 0:
+        caption_weight = self.config.setting("caption_loss_weight")
+        if self.training and self.config.caption_data and caption_weight > 0:
             caption = self._caption_loss(z.device)
             logged["loss_caption"] = caption
-        total = weighted + self.config.caption_loss_weight * caption if caption is not None else weighted
+        total = weighted + caption_weight * caption if caption is not None else weighted
         values = torch.stack([v.detach().float() for v in logged.values()]).tolist()  # the one host read
         info = dict(zip(logged, values))
         self._training_steps += int(self.training)

@@ -18,6 +18,7 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_vlact.data.mixture.format import COLUMN_PREFIX, read_mixture_metadata
+from lerobot_vlact.embodiments import find_embodiment
 from lerobot_vlact.feature_names import feature_names
 
 from .dataset_checks import check_embodiment_ids, check_finite, finite_statistics
@@ -89,7 +90,7 @@ def _keep_robot_cameras(config, pretrained_cameras: dict[str, list[str]]) -> lis
     """Fine-tuning one robot of a mixture checkpoint whose frames of that robot had fewer cameras
     (ALOHA's one view in a two-camera mixture): the policy reads that robot's cameras, as it did
     in pre-training, instead of expecting a view the robot never had."""
-    acting = (config.embodiment_spec or {}).get("name")
+    acting = (config.embodiment_spec or {}).get("name") or config.embodiment  # layout route, or native
     cameras = pretrained_cameras.get(acting)
     if cameras is None or set(cameras) >= set(config.camera_keys):
         return []
@@ -160,13 +161,25 @@ def _adopt_embodiment(config, table: list[dict] | None) -> list[str]:
         config.embodiment_spec = None
         return []
     if not config.action_layout:
-        return []
+        return _native_prompt_name(config, known)
     before = config.embodiment_spec
     acting = settle_embodiment(config, known)
     if acting.spec() == before:
         return file_note(config)
     source = "the checkpoint's embodiment table" if acting in known else "the built-ins"
     return [*file_note(config), f"acting embodiment {config.embodiment!r} -> '{acting.name}' (from {source})"]
+
+
+def _native_prompt_name(config, known: list) -> list[str]:
+    """A native run has no layout spec; a robot that the checkpoint's table names (by name or alias)
+    is written into the prompt as the table names it, as its frames were in pre-training."""
+    config.embodiment_spec = None
+    index = find_embodiment(known, config.embodiment)
+    if index is None or known[index].name == config.embodiment:
+        return []
+    before, config.embodiment = config.embodiment, known[index].name
+    return [f"prompt robot name {before!r} -> '{config.embodiment}' (the checkpoint's embodiment table; the heads "
+            "predict the dataset's native actions)"]
 
 
 def _finite_action_statistics(dataset_meta, root) -> None:

@@ -3,7 +3,9 @@
 Nothing is dropped or left uninitialised silently: a mismatch is an error naming the keys, and
 with `reset_heads` the report lists every checkpoint key dropped and every parameter that was
 freshly initialised instead. A training run whose head set differs from the checkpoint's starts
-with fresh heads (the paper's fine-tuning protocol), and says so. Weights are checked finite
+with fresh heads (the paper's fine-tuning protocol), and says so; so does one that leaves the
+checkpoint's action space, layout or native (`stage_policy` sets `reset_heads` then). Loading for
+evaluation never drops a head: a head of another shape is an error. Weights are checked finite
 before a checkpoint is written.
 """
 
@@ -15,6 +17,8 @@ from pathlib import Path
 import torch
 from safetensors import SafetensorError, safe_open
 from torch import nn
+
+from .heads.registry import HEADS
 
 HEADS_PREFIX = "heads."
 logger = logging.getLogger(__name__)
@@ -42,6 +46,14 @@ def _open_weights(model_file: str, device: str):
         ) from error
 
 
+def head_hint(key: str, saved: tuple, wanted: tuple) -> str | None:
+    """The owning head's advice for a mismatched `heads.<name>.<tensor>` key (see
+    `ActionHead.shape_mismatch_hint`); None for a head the registry does not know."""
+    name, tensor = key[len(HEADS_PREFIX):].split(".", 1)
+    spec = HEADS.get(name)
+    return spec.head_class.shape_mismatch_hint(tensor, saved, wanted) if spec else None
+
+
 def _head_names(keys) -> set[str]:
     return {k[len(HEADS_PREFIX):].split(".", 1)[0] for k in keys if k.startswith(HEADS_PREFIX)}
 
@@ -67,11 +79,9 @@ def load_policy_weights(model: nn.Module, model_file: str, device: str, reset_he
             hint = " (a new head or action space: pass --policy.reset_heads=true)" if any(
                 m.startswith(HEADS_PREFIX) for m in mismatched
             ) else ""
-            gr00t_in = shapes.get(f"{HEADS_PREFIX}gr00t.action_in.weight")
-            if gr00t_in is not None and len(gr00t_in) != state[f"{HEADS_PREFIX}gr00t.action_in.weight"].ndim:
-                hint = (f" (the checkpoint's GR00T head is {'per-embodiment' if len(gr00t_in) == 3 else 'shared'}: "
-                        f"pass --policy.gr00t_embodiment_conditioning={str(len(gr00t_in) == 3).lower()}, "
-                        "or --policy.reset_heads=true for a fresh head)")
+            hints = [head_hint(k, shape, tuple(state[k].shape)) for k, shape in shapes.items()
+                     if shape != tuple(state[k].shape) and k.startswith(HEADS_PREFIX)]
+            hint = next((f" ({h})" for h in hints if h), hint)
             raise RuntimeError(f"{model_file}: shapes differ from the policy{hint}: {mismatched[:10]}")
         tensors = {k: f.get_tensor(k) for k in to_load if k in state}
 

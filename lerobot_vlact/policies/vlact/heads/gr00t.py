@@ -83,6 +83,16 @@ class GR00THead(FlowHead):
 
     gradient_checkpointing = False  # recompute each block in backward (set by the policy)
 
+    @classmethod
+    def shape_mismatch_hint(cls, key: str, saved: tuple, wanted: tuple) -> str | None:
+        """A per-embodiment checkpoint (stacked (E, out, in) projections) against a shared head, or back."""
+        if key != "action_in.weight" or len(saved) == len(wanted):
+            return None
+        per_embodiment = len(saved) == 3
+        return (f"the checkpoint's GR00T head is {'per-embodiment' if per_embodiment else 'shared'}: pass "
+                f"--policy.gr00t_embodiment_conditioning={str(per_embodiment).lower()}, or --policy.reset_heads=true "
+                "for a fresh head")
+
     def __init__(self, z_dim: int, width: int, depth: int, heads: int, state_dim: int,
                  num_embodiments: int, conditioned: bool, **flow):
         super().__init__(**flow)
