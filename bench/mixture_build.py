@@ -17,7 +17,14 @@ per process polled with psutil every 0.1 s:
 Then the (a) mixture through stock `lerobot-train` (tiny backbone, --train-steps steps, batch 8)
 with 0 and 2 dataloader workers: `data_s` against `updt_s` from its log.
 
+With `--codecs h264,h264:ultrafast,libsvtav1` it runs only the codec sweep instead: per entry
+(the mixture file's `video_codec`, and after a colon its `video_preset`), build (a) with
+`--workers 1` (frames/s end to end and in the shard phase, CPU time, bytes per frame), then the training-time decode cost of that mixture: `LeRobotDataset`
+`__getitem__` (LeRobot's video decoder, 3 cameras) over --decode-samples random frames in a fresh
+process, after 5 warm-up reads.
+
     .venv/bin/python bench/mixture_build.py
+    .venv/bin/python bench/mixture_build.py --codecs libsvtav1,h264,h264:ultrafast --episodes 4 --steps 150
 """
 
 from __future__ import annotations
@@ -117,12 +124,17 @@ def folder_bytes(root: Path) -> int:
     return sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
 
 
-def mixture_yaml(path: Path, source: Path, root: Path, old: bool = False) -> Path:
+def mixture_yaml(path: Path, source: Path, root: Path, old: bool = False, video_codec: str | None = None,
+                 video_preset: str | None = None) -> Path:
     data = {"repo_id": "local/bench_mixture", "root": str(root), "image_size": [224, 224], "chunk_size": 50,
             "cameras": TARGETS, "sources": [{"root": str(source), "embodiment": "franka",
                                               "cameras": dict(zip(CAMERAS, TARGETS))}]}
     if not old:
         data["shard_episodes"] = 1
+    if video_codec:
+        data["video_codec"] = video_codec
+    if video_preset:
+        data["video_preset"] = int(video_preset) if video_preset.isdigit() else video_preset
     path.write_text(json.dumps(data))  # JSON is YAML
     return path
 
@@ -153,6 +165,45 @@ def train_log(mixture: Path, backbone: Path, out: Path, workers: int, steps: int
             "steps_logged": len(rows)}
 
 
+DECODE_SCRIPT = """
+import json, sys, time
+import numpy as np
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.utils.import_utils import get_safe_default_video_backend
+dataset = LeRobotDataset("local/bench_mixture", root=sys.argv[1])
+indices = np.random.default_rng(0).integers(0, len(dataset), int(sys.argv[2]) + 5)
+for i in indices[:5]:
+    dataset[int(i)]
+start, cpu = time.perf_counter(), time.process_time()
+for i in indices[5:]:
+    dataset[int(i)]
+n = len(indices) - 5
+print(json.dumps({"ms_per_sample": (time.perf_counter() - start) / n * 1e3,
+                  "cpu_ms_per_sample": (time.process_time() - cpu) / n * 1e3,
+                  "backend": get_safe_default_video_backend()}))
+"""
+
+
+def codec_sweep(out: Path, source: Path, frames: int, codecs: list[str], samples: int) -> dict:
+    """Per codec: the (a) build with `--workers 1` and its mixture's decode cost per sample (see the module)."""
+    results = {}
+    for name in codecs:
+        codec, _, preset = name.partition(":")
+        root = out / f"mix_codec_{codec}_{preset}"
+        shutil.rmtree(root, ignore_errors=True)
+        spec = mixture_yaml(out / f"codec_{codec}_{preset}.yaml", source, root, video_codec=codec, video_preset=preset)
+        run = timed_run([str(BIN / "vlact-build-mixture"), str(spec), "--workers", "1"])
+        timings = run["output"].split("seconds: ")[-1]
+        phases = {k: float(v) for k, v in re.findall(r"(plan|shards|finish) ([\d.]+)", timings)}
+        decode = timed_run([sys.executable, "-c", DECODE_SCRIPT, str(root), str(samples)])
+        results[name] = {"frames": frames, "seconds": run["seconds"], "frames_per_s": frames / run["seconds"],
+                          "shard_frames_per_s": frames / phases["shards"], "phases_s": phases,
+                          "cpu_ms_per_frame": run["cpu_s"] / frames * 1e3,
+                          "bytes_per_frame": folder_bytes(root / "videos") / frames,
+                          "decode": json.loads(decode["output"].strip().splitlines()[-1])}
+    return results
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("/tmp/vlact_mixture_bench"))
@@ -161,9 +212,18 @@ def main() -> None:
     parser.add_argument("--old-episodes", type=int, default=1)
     parser.add_argument("--old-commit", default="3c2ab40")
     parser.add_argument("--train-steps", type=int, default=12)
+    parser.add_argument("--codecs", help="comma-separated video_codec[:video_preset] values: run only the codec sweep")
+    parser.add_argument("--decode-samples", type=int, default=200, help="codec sweep: frames read per mixture")
     args = parser.parse_args()
     out = args.out.absolute()
     out.mkdir(parents=True, exist_ok=True)
+    if args.codecs:
+        load_start = os.getloadavg()
+        source = record_source(out / f"droid_{args.episodes}x{args.steps}", args.episodes, args.steps, (180, 320))
+        results = codec_sweep(out, source, args.episodes * args.steps, args.codecs.split(","), args.decode_samples)
+        results["load_average"] = {"start": load_start, "end": os.getloadavg()}
+        print(json.dumps(results, indent=2))
+        return
     sources = {"a": record_source(out / "droid", args.episodes, args.steps, (180, 320)),
                "b": record_source(out / "droid224", args.episodes, args.steps, (224, 224)),
                "small": record_source(out / "droid_small", args.old_episodes, args.steps, (180, 320))}

@@ -12,14 +12,17 @@ policy:
   gradient_checkpointing: true
   image_size: [224, 224]               # paper: every camera at 224 x 224
   heads: [oft, pi, gr00t]              # L_action = L_OFT + L_PI + L_GR00T (section 3.3)
+  pi_expert_name_or_path: Qwen/Qwen3-0.6B   # authors: the PI expert starts from Qwen3-0.6B's decoder layers
   chunk_size: 50                       # authors' code: chunk 50 in pre-training
   n_action_steps: 50
   freeze_vision_encoder: true          # shallow-layer protection (section 3.2)
   freeze_llm_layers: 0.5               # layers 0-17 of 36
+  # freeze_embeddings: unset, the recipe's (authors: the embeddings train; paper: frozen)
   caption_data: data/llava_recap_cc3m.json   # caption co-training data (appendix "VLM Co-training")
   caption_image_root: data/cc3m
-  caption_loss_weight: 0.5             # paper: 0.5 (the authors' released run used 0.2)
-  caption_batch_size: 8
+  # caption_loss_weight: unset, the recipe's (policy.recipe: authors 0.2, paper 0.5)
+  caption_batch_size: 4                # authors: datasets.vlm_data.per_device_batch_size 4 against 16 robot samples
+                                       # (examples/MolmoAct/train_files/starvla_cotrain_droid_molmoact_50.yaml, 44bbd16)
   embodiment_loss_weights: {franka: 8.0, agilex: 1.0}   # authors: single-arm 8x, dual-arm 1x
   wrap_loss: true                      # wrap-aware loss, 0.5 |wrapped| + 0.5 |raw|, weight 0.5
   optimizer_lr: 1.0e-4                 # heads

@@ -191,7 +191,7 @@ def test_stock_lerobot_train_pretrains_on_the_two_and_one_camera_mixture(built, 
     config = json.loads((out / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
     assert config["mixture_cameras"] == [[CAM0, CAM1], [CAM0]]
 
-    # fine-tuning ALOHA alone from that checkpoint: the policy reads ALOHA's one camera, as in pre-training
+    # fine-tuning ALOHA alone from that checkpoint (native dims): the policy reads ALOHA's one camera, as in pre-training
     tuned = tmp_path / "finetune_aloha"
     log = run([str(BIN / "lerobot-train"), f"--policy.path={out / 'checkpoints' / 'last' / 'pretrained_model'}",
                '--policy.heads=["oft"]', "--policy.reset_heads=true", "--dataset.repo_id=local/aloha",
@@ -202,7 +202,8 @@ def test_stock_lerobot_train_pretrains_on_the_two_and_one_camera_mixture(built, 
             "now reads") in log
     config = json.loads((tuned / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
     assert [k for k, f in config["input_features"].items() if f["type"] == "VISUAL"] == [CAM0]
-    assert config["embodiment_spec"]["name"] == "aloha" and config["mixture_cameras"] is None
+    assert config["embodiment"] == "aloha" and config["mixture_cameras"] is None
+    assert config["action_layout"] is False and config["embodiment_spec"] is None  # ALOHA's 14 native dims
 
 
 # ---- policy ----------------------------------------------------------------------------------------------------

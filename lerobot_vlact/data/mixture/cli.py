@@ -3,8 +3,8 @@
 LeRobot 0.6.1 trains on exactly one dataset, so the mixture is one LeRobot v3 dataset that stock
 `lerobot-train --policy.type=vlact` reads (format: `mixture_format`; input file: `mixture_spec`):
 - cameras renamed to the mixture's shared names, resized to `image_size` and stored as video,
-  encoded by LeRobot's encoder with its recording defaults; a camera already at that size and
-  codec keeps its encoded stream (copied, never decoded); a mixture camera a source lacks holds
+  encoded by LeRobot's encoder with its recording defaults and the file's `video_codec`
+  (default libsvtav1, LeRobot's); a camera already at that size and codec keeps its encoded stream (copied, never decoded); a mixture camera a source lacks holds
   a black placeholder frame, and the cameras each embodiment has are recorded;
 - `action` in the 20-dim layout, made by each source's embodiment transform (its fps, units and
   gripper range fitted per source) after the cleaning rules (`cleaning`);
@@ -27,7 +27,8 @@ Everything is written in the build folder `partial_folder(root)` beside `root`:
 under `root` only complete, metadata included, and the build folder is then removed. A build
 that fails or is killed leaves the folder: started again with the same spec and sources, it
 skips the completed shards and redoes the rest (a shard that was being written is rewritten);
-with another spec or changed sources it starts over. An existing root is never touched.
+with another spec or changed sources it starts over, except with another `video_codec`, which
+is refused before any work (its shards would mix two codecs' worth of encoding time). An existing root is never touched.
 """
 
 from __future__ import annotations
@@ -59,12 +60,24 @@ def partial_folder(root: Path) -> Path:
 
 def plan_mixture(spec: MixtureSpec) -> dict:
     """Pass 1 (see the module): the plan, or an error naming the source; writes nothing."""
-    target = TargetStream.for_mixture(spec.image_size)
+    target = TargetStream.for_mixture(spec.image_size, spec.video_codec)
     cleaned = [clean_source(open_source(source, target), spec.chunk_size) for source in spec.sources]
     warnings = [w for c in cleaned for w in check_losses(c)]
     for warning in warnings:
         logger.warning(warning)
     return make_plan(spec, cleaned, warnings)
+
+
+def _check_resumed_codec(folder: Path, spec: MixtureSpec, where: str) -> None:
+    """A build folder whose shards were encoded with another `video_codec` is refused, not silently rebuilt."""
+    old = read_plan(folder)
+    if old is None:
+        return
+    found = old.get("video_codec", "libsvtav1")  # plans written before the key existed: LeRobot's default
+    if found != spec.video_codec:
+        raise ValueError(f"{where}: 'video_codec': the build folder {folder} holds a build encoded with {found!r}, "
+                         f"found {spec.video_codec!r}; set 'video_codec: {found}' to resume it, or remove the "
+                         "folder to start over")
 
 
 def _prepare(folder: Path, plan: dict) -> None:
@@ -112,9 +125,10 @@ def build_mixture(data: dict, where: str = "mixture file", workers: int | None =
     slurm_spec = _slurm(spec, slurm, where) if executor == "slurm" else None
     if spec.root.exists():
         raise FileExistsError(f"{where}: 'root': {spec.root} already exists; nothing written (choose a new root)")
+    folder = partial_folder(spec.root)
+    _check_resumed_codec(folder, spec, where)
     start = time.perf_counter()
     plan = plan_mixture(spec)
-    folder = partial_folder(spec.root)
     _prepare(folder, plan)
     workers = workers or (1 if slurm_spec is None else -1)
     shards, finish = make_executors(folder, len(plan["shards"]), workers, slurm_spec, spec.repo_id)

@@ -5,9 +5,10 @@ streaming encoder is an `EpisodeVideos`. LeRobot's writer calls its `finish_epis
 `save_episode`, places each episode file it returns in the dataset's video files (concatenating
 them as it does when recording), records the video info, and writes the parquet rows and the
 episode metadata: no part of LeRobot's format is written here. `EpisodeVideos`
-- encodes each camera in its own thread with `rgb_encoder_defaults()`, LeRobot's recording
-  encoder (codec, pixel format, GOP, CRF, preset, codec options; time base 1/fps), frames fed in
-  order; a full queue makes the feeder wait, a frame is never dropped (LeRobot's streaming
+- encodes each camera in its own thread with the `rgb_encoder` it is given (the mixture's
+  `video_codec` with LeRobot's recording settings, `sources.mixture_encoder`; LeRobot's
+  `rgb_encoder_defaults()` when none: pixel format, GOP, CRF, preset, codec options; time base
+  1/fps), frames fed in order; a full queue makes the feeder wait, a frame is never dropped (LeRobot's streaming
   encoder drops frames when its queue is full, right for a live recorder, not for a builder);
 - computes a camera's image statistics as LeRobot's `compute_episode_stats` does for a recorded
   episode (`sample_indices` frames, `auto_downsample_height_width`, `get_feature_stats`),

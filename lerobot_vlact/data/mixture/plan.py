@@ -173,6 +173,7 @@ def make_plan(spec: MixtureSpec, cleaned: list[CleanedSource], warnings: list[st
         "version": PLAN_VERSION, "repo_id": spec.repo_id, "root": str(spec.root.absolute()),
         "fps": cleaned[0].opened.meta.fps,
         "image_size": list(spec.image_size), "chunk_size": spec.chunk_size, "cameras": spec.cameras,
+        "video_codec": spec.video_codec, "video_preset": spec.video_preset,
         "features": mixture_features(spec.image_size, spec.cameras, state_dim, table, embodiment_cameras(spec, table)),
         "embodiments": [e.spec() for e in table], "sources": sources, "shards": shards,
         "report": {c.opened.spec.repo_id: {**c.report, **_camera_report(c.opened.spec, spec.cameras)} for c in cleaned},

@@ -8,7 +8,7 @@ half-written shard is never used.
 Per episode: its parquet rows are read once (pyarrow, only that episode's row group); the action
 is cleaned and put in the layout, the state padded, the embodiment id and weight filled, all as
 whole-episode numpy arrays; each camera is decoded sequentially and encoded with LeRobot's recording
-settings, or its stream copied (`mixture_frames`), and a mixture camera the source lacks is encoded
+settings and the plan's `video_codec` and `video_preset`, or its stream copied (`mixture_frames`), and a mixture camera the source lacks is encoded
 from a constant placeholder frame (`format`); LeRobot's writer saves the episode (`mixture_encoder`).
 """
 
@@ -31,7 +31,7 @@ from .cleaning import GripperFit, clean_episode
 from .format import EMBODIMENT_COLUMN, PLACEHOLDER_VALUE, WEIGHT_COLUMN
 from .frames import FrameError, copy_stream, image_frames, video_frames
 from .plan import read_plan
-from .sources import TargetStream, fetch_files, flat_column
+from .sources import TargetStream, fetch_files, flat_column, mixture_encoder
 
 SHARD_REPORT = "vlact_shard.json"
 PAUSE_HOOK = "VLACT_TEST_PAUSE_SHARD"  # a test hook: see `_pause_for_tests`
@@ -89,6 +89,7 @@ class _Source:
         self.embodiment = Embodiment.from_spec(info["embodiment"], f"plan sources[{index}] embodiment")
         self.gripper = GripperFit(*info["gripper"]) if info["gripper"] else None
         self.cameras = info["cameras"]
+        self.video_codec = plan["video_codec"]
         videos = [c["key"] for c in self.cameras if c["kind"] == "video"]
         copied = [c["key"] for c in self.cameras if c["reuse"]]
         columns = ["episode_index", "data/chunk_index", "data/file_index"]
@@ -111,7 +112,7 @@ class _Source:
             info = get_video_info(self.video_file(key, episode))
         except Exception:  # unreadable: decoding it names the file and episode
             return False
-        return TargetStream.for_mixture(size).matches(info)
+        return TargetStream.for_mixture(size, self.video_codec).matches(info)
 
     def video_file(self, key: str, episode: int) -> Path:
         row = self.rows[episode]
@@ -245,7 +246,8 @@ def write_shard(folder: Path, rank: int) -> dict:
     source = _Source(plan, shard["source"], [e["episode_index"] for e in shard["episodes"]])
     dataset = ShardDataset.create(repo_id=f"{plan['repo_id']}_shard_{rank:05d}", fps=plan["fps"],
                                   features=plan_features(plan), root=partial, robot_type="vlact_mixture",
-                                  use_videos=True, streaming_encoding=True)
+                                  use_videos=True, streaming_encoding=True,
+                                  rgb_encoder=mixture_encoder(plan["video_codec"], plan["video_preset"]))
     counts: Counter = Counter()
     streams = {"streams_copied": Counter(), "streams_encoded": Counter()}
     done = 0

@@ -9,7 +9,7 @@ LeRobot's Hub cache: `meta/` and `data/` here, a shard's video files when that s
 (`fetch_files`).
 
 A camera is *reused* when every one of its video files already has the mixture's frame size,
-codec and pixel format (`TargetStream`): its episodes' packets are copied, never decoded. A Hub
+codec (`video_codec`) and pixel format (`TargetStream`): its episodes' packets are copied, never decoded. A Hub
 source's video files are not here before its shards fetch them, so its cameras are judged by the
 stream info LeRobot recorded in `meta/info.json`, and each shard checks the files it fetched
 (a file that does not match is decoded; one that cannot be read is named by the shard's error).
@@ -25,6 +25,13 @@ import numpy as np
 from .spec import SourceSpec
 
 
+def mixture_encoder(video_codec: str, video_preset: int | str | None = None):
+    """LeRobot's RGB encoder settings (its recording defaults) with the mixture's `video_codec` and `video_preset`."""
+    from lerobot.configs.video import RGBEncoderConfig
+
+    return RGBEncoderConfig(vcodec=video_codec, preset=video_preset)
+
+
 @dataclass(frozen=True)
 class TargetStream:
     """What LeRobot's encoder writes for the mixture's cameras (`get_video_info` names)."""
@@ -35,11 +42,11 @@ class TargetStream:
     width: int
 
     @classmethod
-    def for_mixture(cls, image_size: tuple[int, int]) -> TargetStream:
+    def for_mixture(cls, image_size: tuple[int, int], video_codec: str) -> TargetStream:
+        """The stream of `mixture_encoder(video_codec)` at `image_size`."""
         import av
-        from lerobot.configs.video import rgb_encoder_defaults
 
-        encoder = rgb_encoder_defaults()
+        encoder = mixture_encoder(video_codec)
         return cls(av.codec.Codec(encoder.vcodec, "w").canonical_name, encoder.pix_fmt, *image_size)
 
     def matches(self, info: dict) -> bool:

@@ -7,6 +7,8 @@
     max_discard: 0.5                # optional: a source losing more of its frames is an error
     cameras: [observation.images.cam0, observation.images.cam1]
     shard_episodes: 64              # optional: episodes per shard (the unit of parallel work and of resume)
+    video_codec: libsvtav1          # optional: LeRobot's encoder for every camera (h264, hevc, libsvtav1, libaom-av1)
+    video_preset: 12                # optional: its speed preset (h264/hevc: ultrafast ... placebo; default LeRobot's)
     slurm:                          # optional: for `--executor slurm` (flags override these)
       partition: cpu
       time: "04:00:00"
@@ -41,7 +43,7 @@ from pathlib import Path
 from lerobot_vlact.embodiments import Embodiment, get_embodiment
 
 TOP_FIELDS = {"repo_id", "root", "image_size", "chunk_size", "max_discard", "cameras", "sources", "shard_episodes",
-              "slurm"}
+              "slurm", "video_codec", "video_preset"}
 SLURM_FIELDS = {"partition", "time", "cpus_per_task", "mem_per_cpu_gb", "qos"}
 SOURCE_FIELDS = {"repo_id", "root", "revision", "embodiment", "units", "gripper_range", "fps", "weight",
                  "max_discard", "cameras"}
@@ -89,6 +91,8 @@ class MixtureSpec:
     sources: list[SourceSpec]
     shard_episodes: int = 64
     slurm: SlurmSpec = SlurmSpec()
+    video_codec: str = "libsvtav1"  # LeRobot's `VideoEncoderConfig.vcodec` for every camera (`parse_video_codec`)
+    video_preset: int | str | None = None  # its `preset`; None: LeRobot's default for the codec
 
 
 def _fraction(value, where: str) -> float:
@@ -164,6 +168,47 @@ def parse_slurm(entry, where: str) -> SlurmSpec:
     return SlurmSpec(entry.get("partition"), time, cpus, memory, entry.get("qos", SlurmSpec.qos))
 
 
+X26X_PRESETS = ("ultrafast", "superfast", "veryfast", "faster", "fast", "medium", "slow", "slower", "veryslow",
+                "placebo")  # x264's and x265's preset names (FFmpeg passes them on unchecked)
+
+
+def parse_video_preset(value, codec: str, where: str) -> int | str | None:
+    """`video_preset`: the codec's speed preset, checked by LeRobot (numeric ranges) and against x264/x265's names."""
+    from lerobot.configs.video import RGBEncoderConfig
+
+    if value is None:
+        return None
+    if codec in ("h264", "hevc") and value not in X26X_PRESETS:
+        raise ValueError(f"{where}: 'video_preset': expected one of {list(X26X_PRESETS)} for {codec}, found {value!r}")
+    try:
+        RGBEncoderConfig(vcodec=codec, preset=value)
+    except ValueError as error:
+        raise ValueError(f"{where}: 'video_preset': expected a preset {codec} takes, found {value!r} "
+                         f"({error})") from None
+    return value
+
+
+def parse_video_codec(value, where: str) -> str:
+    """`video_codec`: a software codec LeRobot's `VideoEncoderConfig` accepts and this machine's PyAV can encode.
+
+    LeRobot's recording default (libsvtav1) when absent. "auto" and the hardware codecs are refused:
+    they resolve per machine, and every shard of a mixture must write the same stream."""
+    from lerobot.configs.video import HW_VIDEO_CODECS, VALID_VIDEO_CODECS, VIDEO_CODECS_ALIASES, RGBEncoderConfig
+
+    if value is None:
+        return MixtureSpec.video_codec
+    expected = sorted(VALID_VIDEO_CODECS - {"auto", *HW_VIDEO_CODECS})
+    codec = VIDEO_CODECS_ALIASES.get(value, value) if isinstance(value, str) else value
+    if codec not in expected:
+        raise ValueError(f"{where}: 'video_codec': expected one of {expected}, found {value!r}")
+    try:
+        RGBEncoderConfig(vcodec=codec)  # LeRobot's own checks: the encoder exists in PyAV and takes its options
+    except ValueError as error:
+        raise ValueError(f"{where}: 'video_codec': expected a codec this machine's PyAV can encode, found {value!r} "
+                         f"({error})") from None
+    return codec
+
+
 def parse_mixture_spec(data, where: str = "mixture file") -> MixtureSpec:
     """Check every value of the mixture file; nothing is opened or written here."""
     if not isinstance(data, dict):
@@ -213,5 +258,7 @@ def parse_mixture_spec(data, where: str = "mixture file") -> MixtureSpec:
                 "of them its own embodiment (a file with another name)"
             )
     shard_episodes = _positive_int(data.get("shard_episodes", 64), f"{where}: 'shard_episodes'")
+    codec = parse_video_codec(data.get("video_codec"), where)
     return MixtureSpec(data["repo_id"], Path(data["root"]).expanduser(), (size[0], size[1]), chunk, list(cameras), sources,
-                       shard_episodes, parse_slurm(data.get("slurm"), where))
+                       shard_episodes, parse_slurm(data.get("slurm"), where),
+                       codec, parse_video_preset(data.get("video_preset"), codec, where))
