@@ -36,7 +36,7 @@ from common import interleaved, timed, training_step  # noqa: E402
 CAMS = ("observation.images.image", "observation.images.image2")
 PAPER_HEADS = dict(oft_hidden_dim=5120, pi_width=1024, pi_depth=28, pi_heads=16, pi_mlp_dim=3072,
                    gr00t_width=768, gr00t_depth=16, gr00t_heads=12)
-PROXY_HEADS = dict(oft_hidden_dim=384, pi_width=256, pi_depth=3, pi_heads=4, pi_mlp_dim=768,
+PROXY_HEADS = dict(oft_hidden_dim=384, pi_width=256, pi_depth=3, pi_heads=4, pi_mlp_dim=768, pi_kv_heads=2, pi_head_dim=64,
                    gr00t_width=128, gr00t_depth=4, gr00t_heads=4)
 HEAD_SETS = (*([name] for name in HEAD_NAMES), list(HEAD_NAMES))
 

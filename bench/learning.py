@@ -29,8 +29,8 @@ from learning_report import write_report
 
 BIN = Path(sys.executable).parent
 ENVIRONMENTS = {  # what the recorder writes and what lerobot-eval must be given to feed the same back
-    "libero": dict(cameras=["observation.images.image", "observation.images.image2"]),
-    "aloha": dict(cameras=["observation.images.top"]),
+    "libero": dict(cameras=["observation.images.image", "observation.images.image2"], embodiment="franka_libero"),
+    "aloha": dict(cameras=["observation.images.top"], embodiment="aloha"),
 }
 ALOHA_TASKS = {"transfer_cube": "AlohaTransferCube-v0", "insertion": "AlohaInsertion-v0"}
 
@@ -72,7 +72,9 @@ def policy_flags(args, backbone: Path) -> dict[str, list[str]]:
                   f"--policy.oft_use_state={str(args.state).lower()}",
                   "--policy.dtype=float32", f"--policy.image_size=[{args.policy_size[0]},{args.policy_size[1]}]",
                   "--policy.oft_hidden_dim=128", "--policy.optimizer_lr=1e-3", "--policy.optimizer_lr_backbone=1e-4",
-                  "--policy.scheduler_warmup_steps=50", f"--policy.scheduler_decay_steps={args.steps}"],
+                  "--policy.scheduler_warmup_steps=50", f"--policy.scheduler_decay_steps={args.steps}",
+                  *(["--policy.action_layout=true", f"--policy.embodiment={ENVIRONMENTS[args.env]['embodiment']}"]
+                    if args.layout else [])],
         "act": ["--policy.type=act", "--policy.pretrained_backbone_weights=null"],
     }
 
@@ -84,7 +86,8 @@ def eval_flags(args) -> list[str]:
                f"--env.episode_length={args.max_steps}"]
     else:
         env = ["--env.type=aloha", f"--env.task={ALOHA_TASKS[args.task]}"]
-    return [*env, f"--eval.n_episodes={args.eval_episodes}", "--eval.batch_size=1", "--policy.device=cpu"]
+    return [*env, f"--eval.n_episodes={args.eval_episodes}", f"--eval.batch_size={args.eval_batch}",
+            "--policy.device=cpu"]
 
 
 def check_same_settings(path: Path, settings: dict, parser: argparse.ArgumentParser) -> None:
@@ -116,6 +119,9 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--eval-every", type=int, default=1000, help="checkpoint, held-out and simulator eval period")
     parser.add_argument("--eval-episodes", type=int, default=20)
+    parser.add_argument("--eval-batch", type=int, default=1,
+                        help="simulators stepped in parallel processes by lerobot-eval (--eval.batch_size); LIBERO "
+                             "still starts episode i at init state i")
     parser.add_argument("--eval-split", type=float, default=0.1, help="share of the episodes held out")
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--chunk", type=int, default=10)
@@ -127,6 +133,9 @@ def main() -> None:
     parser.add_argument("--policies", nargs="+", default=["vlact", "act"], choices=["vlact", "act"])
     parser.add_argument("--state", action=argparse.BooleanOptionalAction, default=True,
                         help="VLAct's OFT head reads observation.state (--policy.oft_use_state), as ACT does")
+    parser.add_argument("--layout", action="store_true",
+                        help="VLAct predicts in the paper's 20-dim layout (--policy.action_layout=true with the env's "
+                             "built-in embodiment) instead of the dataset's native dims with LeRobot's normaliser")
     parser.add_argument("--backbone-size", default="tiny", help="vlact-make-tiny-backbone --size")
     parser.add_argument("--data", type=Path, help="an existing recording of this env and task (else one is recorded)")
     parser.add_argument("--workdir", type=Path, required=True, help="a new folder for data, runs and results")

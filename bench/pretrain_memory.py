@@ -20,11 +20,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+FROZEN = {"freeze_vision_encoder": True, "freeze_llm_layers": 0.5}
 VARIANTS = {
     "full fine-tune": {},
-    "frozen (vision + 50% LLM)": {"freeze_vision_encoder": True, "freeze_llm_layers": 0.5},
+    "frozen (vision + embeddings + 50% LLM)": {**FROZEN, "freeze_embeddings": True},
     "full + captions": {"caption": True},
-    "frozen + captions": {"freeze_vision_encoder": True, "freeze_llm_layers": 0.5, "caption": True},
+    "frozen + captions": {**FROZEN, "freeze_embeddings": True, "caption": True},
+    "frozen + captions, embeddings trained (recipe authors)": {**FROZEN, "freeze_embeddings": False, "caption": True},
 }
 
 

@@ -108,17 +108,40 @@ def test_demo_pretraining_trains_three_heads_with_captions_and_resumes(demo):
     assert saved["policy"]["freeze_llm_layers"] == 0.5 and saved["policy"]["caption_data"]
 
 
-@pytest.mark.subprocess
-def test_demo_fine_tuning_takes_the_papers_defaults_and_says_so(demo):
+def native_head_and_normaliser(checkpoint: Path, dataset: Path, action_dim: int, robot: str):
+    """A fine-tuned checkpoint predicts the robot's `action_dim` native dims (prompt name `robot`), and its
+    saved preprocessor normalises them MEAN_STD with the fine-tuning dataset's statistics. The policy."""
+    import torch
+    from lerobot.configs.types import FeatureType, NormalizationMode
+    from lerobot.policies.factory import make_pre_post_processors
+    from lerobot.processor import NormalizerProcessorStep
+
     from lerobot_vlact import VLActPolicy
 
+    tuned = VLActPolicy.from_pretrained(checkpoint)
+    assert tuned.layout.mode == "native" and tuned.layout.names == [robot]  # the prompt's robot name
+    assert tuned.heads["oft"].mlp[-1].out_features == action_dim
+    pre, _ = make_pre_post_processors(tuned.config, pretrained_path=str(checkpoint))
+    step = next(s for s in pre.steps if isinstance(s, NormalizerProcessorStep))
+    assert step.norm_map[FeatureType.ACTION] is NormalizationMode.MEAN_STD
+    stats = json.loads((dataset / "meta" / "stats.json").read_text())["action"]
+    for name in ("mean", "std"):
+        expected = torch.tensor(stats[name], dtype=torch.float32)
+        assert expected.shape == (action_dim,) and torch.allclose(step._tensor_stats["action"][name], expected), name
+    return tuned
+
+
+@pytest.mark.subprocess
+def test_demo_fine_tuning_takes_the_papers_defaults_and_says_so(demo):
     log = (demo / "outputs" / "demo" / "logs" / "07_finetune.log").read_text()
     assert "freeze_llm_layers: 0.5 in the checkpoint's run -> 0.0 (the fine-tuning default" in log
     assert "caption_data: 'outputs/demo/captions/captions.json' in the checkpoint's run -> None" in log
+    assert "action_layout: True in the checkpoint's run -> False (the fine-tuning default" in log
+    assert "normalization_mapping['ACTION']: 'IDENTITY' in the checkpoint's run -> 'MEAN_STD'" in log
     assert "loss_caption" not in log and "reset_heads: dropped" in log
-    tuned = VLActPolicy.from_pretrained(demo / "outputs/demo/finetune/checkpoints/last/pretrained_model")
+    tuned = native_head_and_normaliser(demo / "outputs/demo/finetune/checkpoints/last/pretrained_model",
+                                       demo / "outputs/demo/libero_demo", 7, "franka_libero")  # robot_type panda
     assert list(tuned.heads) == ["oft"] and all(p.requires_grad for p in tuned.parameters())
-    assert tuned.layout.acting.name == "franka_libero"
     lora = (demo / "outputs" / "demo" / "logs" / "08_finetune_lora.log").read_text()
     assert "loss_oft:" in lora and "Using PEFT! Wrapping model." in lora
     adapter = demo / "outputs/demo/finetune_lora/checkpoints/last/pretrained_model"
@@ -130,16 +153,15 @@ def test_demo_fine_tuning_takes_the_papers_defaults_and_says_so(demo):
 
 @pytest.mark.subprocess
 def test_demo_pretrains_on_both_simulators_and_acts_in_aloha_with_its_one_camera(demo):
-    from lerobot_vlact import VLActPolicy
-
     logs = demo / "outputs" / "demo" / "logs"
     pretrain = (logs / "05_pretrain.log").read_text()
     assert ("cameras per embodiment (from the dataset; a prompt holds only its robot's): franka_libero: "
             "['observation.images.cam0', 'observation.images.cam1'], aloha: ['observation.images.cam0']") in pretrain
     tuned_log = (logs / "10_finetune_aloha.log").read_text()
     assert "cameras ['observation.images.cam1'] dropped: 'aloha' had only ['observation.images.cam0']" in tuned_log
-    tuned = VLActPolicy.from_pretrained(demo / "outputs/demo/finetune_aloha/checkpoints/last/pretrained_model")
-    assert tuned.layout.acting.name == "aloha" and tuned.config.camera_keys == ["observation.images.cam0"]
+    tuned = native_head_and_normaliser(demo / "outputs/demo/finetune_aloha/checkpoints/last/pretrained_model",
+                                       demo / "outputs/demo/aloha_demo", 14, "aloha")  # 14 joint actions
+    assert tuned.config.camera_keys == ["observation.images.cam0"]
     assert tuned.heads["oft"].state_in.weight.shape[-1] == 14  # ALOHA's joint state
     evaluation = json.loads((demo / "outputs/demo/eval_aloha/eval_info.json").read_text())
     assert evaluation["overall"]["n_episodes"] == 1
