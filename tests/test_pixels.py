@@ -22,9 +22,8 @@ def test_patches_match_the_reference_image_processor(tiny_vlm):
         return_tensors="pt",
     )
     quantised = (images * 255).round() / 255
-    mean = torch.tensor(processor.image_mean).view(1, 3, 1, 1)
-    std = torch.tensor(processor.image_std).view(1, 3, 1, 1)
-    pixel_values, grid = images_to_patches((quantised - mean) / std, 16, 2, 2)
+    mean, std = torch.tensor(processor.image_mean), torch.tensor(processor.image_std)
+    pixel_values, grid = images_to_patches(quantised, mean, std, 16, 2, 2)
     assert torch.equal(grid, reference["image_grid_thw"])
     torch.testing.assert_close(pixel_values, reference["pixel_values"].float(), atol=1e-5, rtol=0)
 

@@ -59,3 +59,13 @@ def test_the_policy_tower_uses_the_tables_and_a_foreign_tower_is_refused(tiny_vl
     vlm.model.visual = Tower()
     with pytest.raises(TypeError, match="vision tower: expected Qwen3-VL's interpolated position embeddings"):
         use_cached_position_tables(vlm)
+
+
+def test_a_grid_from_the_patcher_is_identified_by_its_host_rows(stock_tower):
+    from lerobot_vlact.policies.vlact.pixels import HOST_GRID, images_to_patches
+
+    _, grid = images_to_patches(torch.rand(3, 3, 64, 96), torch.full((3,), 0.5), torch.full((3,), 0.5), 16, 2, 2)
+    assert getattr(grid, HOST_GRID) == ((1, 4, 6),) * 3
+    cached = CachedPositionTables(stock_tower)
+    torch.testing.assert_close(cached(grid), stock_tower.fast_pos_embed_interpolate(grid))
+    assert [key[0] for key in cached.tables] == [((1, 4, 6),) * 3]

@@ -142,8 +142,8 @@ class QwenVLBackbone(nn.Module):
         self.merge_size = vision.spatial_merge_size
         self.image_size = tuple(config.image_size)
         self.n_image_tokens = tokens_per_image(self.image_size, self.patch_size, self.merge_size)
-        self.register_buffer("pixel_mean", torch.tensor(config.vlm_image_mean).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("pixel_std", torch.tensor(config.vlm_image_std).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("pixel_mean", torch.tensor(config.vlm_image_mean), persistent=False)
+        self.register_buffer("pixel_std", torch.tensor(config.vlm_image_std), persistent=False)
         self._prompt_ids: OrderedDict[tuple[str, int, int], list[int]] = OrderedDict()
 
     @property
@@ -196,9 +196,8 @@ class QwenVLBackbone(nn.Module):
         if position_ids is not None:
             kwargs["position_ids"] = position_ids
         if images is not None and images.shape[0] > 0:
-            normalised = (images - self.pixel_mean) / self.pixel_std
             pixel_values, grid_thw = images_to_patches(
-                normalised, self.patch_size, self.temporal_patch_size, self.merge_size
+                images, self.pixel_mean, self.pixel_std, self.patch_size, self.temporal_patch_size, self.merge_size
             )
             mm_token_type_ids = (input_ids == self.vlm.config.image_token_id).to(torch.int32)
             kwargs.update(

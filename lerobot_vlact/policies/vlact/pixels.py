@@ -9,6 +9,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+HOST_GRID = "vlact_host_grid"  # a grid_thw tensor's rows as a tuple of (t, h, w), set where it is made
+
 
 def check_image_size(image_size: tuple[int, int], vision_config) -> None:
     """Each side of `--policy.image_size` must be a whole number of the backbone's merge windows:
@@ -28,19 +30,27 @@ def tokens_per_image(image_size: tuple[int, int], patch_size: int, merge_size: i
 
 
 def images_to_patches(
-    images: Tensor, patch_size: int, temporal_patch_size: int, merge_size: int
+    images: Tensor, mean: Tensor, std: Tensor, patch_size: int, temporal_patch_size: int, merge_size: int
 ) -> tuple[Tensor, Tensor]:
-    """(N, C, H, W) normalised images -> pixel_values (N * h * w, C * T * P * P) and grid_thw (N, 3).
+    """(N, C, H, W) images in [0, 1] -> pixel_values (N * h * w, C * T * P * P) normalised with the
+    per-channel `mean` and `std` (C,), and grid_thw (N, 3).
 
     Patches are ordered row-major over merge windows, then within each window, as the vision
-    tower expects; h = H / P and w = W / P.
+    tower expects; h = H / P and w = W / P. The normalisation is computed in the pass that writes
+    the patch layout (one read of the images, one write of the patches). grid_thw carries its rows
+    as a host tuple too (attribute `HOST_GRID`), which the vision tower's position tables read
+    instead of the device tensor (see vision_positions.py).
     """
     n, c, height, width = images.shape
     gh, gw = height // patch_size, width // patch_size
     m, p, t = merge_size, patch_size, temporal_patch_size
     frames = images.unsqueeze(1).expand(n, t, c, height, width)
     patches = frames.reshape(n, t, c, gh // m, m, p, gw // m, m, p)
-    patches = patches.permute(0, 3, 6, 4, 7, 2, 1, 5, 8)
-    pixel_values = patches.reshape(n * gh * gw, c * t * p * p)
+    patches = patches.permute(0, 3, 6, 4, 7, 2, 1, 5, 8)  # a view; the channel axis is the 6th
+    channel = (1, 1, 1, 1, 1, c, 1, 1, 1)
+    scale = (1 / std).to(images.dtype).view(channel)
+    out = torch.empty(patches.shape, dtype=images.dtype, device=images.device)
+    torch.addcmul((-mean * scale.flatten()).to(images.dtype).view(channel), patches, scale, out=out)
     grid_thw = torch.tensor([[1, gh, gw]], device=images.device).expand(n, 3)
-    return pixel_values, grid_thw
+    setattr(grid_thw, HOST_GRID, ((1, gh, gw),) * n)
+    return out.view(n * gh * gw, c * t * p * p), grid_thw

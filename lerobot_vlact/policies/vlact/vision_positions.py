@@ -7,7 +7,8 @@ in Python on every forward pass (`fast_pos_embed_interpolate`: a host-side loop 
 of every image, then a host-to-device copy), at each training step and each action chunk, for
 grids that never change within a run. `use_cached_position_tables` builds them once per distinct
 grid (at most `MAX_GRIDS` kept) and only gathers and blends per pass: the same values, gradients
-to the table as before.
+to the table as before. A grid made by `pixels.images_to_patches` is identified by the host copy
+of its rows, so finding its tables reads nothing back from the device.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ from collections import OrderedDict
 
 import torch
 from torch import Tensor, nn
+
+from .pixels import HOST_GRID
 
 MAX_GRIDS = 16
 
@@ -62,7 +65,8 @@ class CachedPositionTables:
 
     def __call__(self, grid_thw: Tensor) -> Tensor:
         table = self.visual.pos_embed.weight
-        key = (tuple(map(tuple, grid_thw.tolist())), table.device, table.dtype)
+        rows = getattr(grid_thw, HOST_GRID, None)  # VLAct's own grids: no device read
+        key = (rows or tuple(map(tuple, grid_thw.tolist())), table.device, table.dtype)
         if key not in self.tables:
             self.tables[key] = self._build(key[0], table.device, table.dtype)
             if len(self.tables) > MAX_GRIDS:
