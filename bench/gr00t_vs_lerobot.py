@@ -13,8 +13,8 @@ GR00T N1.7 is built as LeRobot's `GrootPolicy` builds it (`GR00TN17`), its backb
 folder's config (no download), twice: "groot", a DiT alone as VLAct's head is (no VL
 self-attention stack), and "groot+vl" with N1.7's own VL self-attention stack before the DiT
 (4 layers at the backbone's width in 64-dim heads, as N1.7's 32 x 64 = 2048 on its 2B backbone),
-which VLAct's head does not have. Ratios are to "groot". Needs LeRobot's `groot` extra's `diffusers` and
-`dm-tree` (`pip install diffusers "dm-tree<1"`); not part of the test suite.
+which VLAct's head does not have. Ratios are to "groot". Needs `diffusers` at LeRobot's `groot` pin
+(`.venv/bin/pip install -e ".[bench]"`; `dm-tree` comes with the ALOHA extra); not part of the tests.
 
     OMP_NUM_THREADS=2 .venv/bin/python bench/gr00t_vs_lerobot.py --repeats 10
 """
