@@ -134,6 +134,23 @@ def run(cmd: list[str], timeout: int = 600, cwd: Path | None = None) -> str:
     return output
 
 
+EXIT_ABORT = "terminate called without an active exception"
+
+
+def edit_dataset(args: list[str]) -> str:
+    """`lerobot-edit-dataset ARGS` as a user runs it; its output. LeRobot 0.6.1's tool sometimes aborts
+    at interpreter exit, after it has written and reported its output (SIGABRT with EXIT_ABORT as its
+    last line, without our plugin loaded: 1 in 12 runs of one delete_episodes command, two at once, on
+    this 2-core machine). Such a run counts as done; what it wrote is checked by the caller. Any other
+    failure fails the test."""
+    tool = str(BIN / "lerobot-edit-dataset")
+    result = subprocess.run([tool, *args], env=ENV, capture_output=True, text=True, timeout=600)
+    output = result.stdout + result.stderr
+    aborted_at_exit = result.returncode == -6 and output.rstrip().endswith(EXIT_ABORT)
+    assert result.returncode == 0 or aborted_at_exit, f"{tool} {' '.join(args)}\nexit {result.returncode}\n{output[-6000:]}"
+    return output
+
+
 def stop_build_at(spec: Path, rank: int, episodes: int, sig: int, pause: Path, timeout: float = 300) -> tuple[bool, int]:
     """vlact-build-mixture on `spec`, sent `sig` (to its process group, as Ctrl-C at a terminal) exactly when the
     writer of shard `rank` has saved `episodes` episodes: the shard writer's test hook (VLACT_TEST_PAUSE_SHARD,

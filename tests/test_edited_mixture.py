@@ -16,7 +16,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from lerobot_vlact.testing.datasets_like import agilex_like, libero_like
-from factories import BIN, ENV, TINY_HEAD_FLAGS, run, train_command
+from factories import BIN, ENV, TINY_HEAD_FLAGS, edit_dataset, run, train_command
 
 from lerobot_vlact.data.mixture.cli import build_mixture
 from lerobot_vlact.data.mixture.format import (
@@ -80,8 +80,8 @@ def train(tiny_vlm: str, repo_id: str, root: Path, out: Path) -> None:
 @pytest.mark.slow
 def test_delete_episodes_keeps_the_table_and_the_weights_and_the_copy_trains(mixture, tiny_vlm, tmp_path):
     out = tmp_path / "deleted"
-    run([EDIT, "--repo_id=local/mixture", f"--root={mixture}", "--new_repo_id=local/deleted", f"--new_root={out}",
-         "--operation.type=delete_episodes", "--operation.episode_indices=[2, 3]"])
+    edit_dataset(["--repo_id=local/mixture", f"--root={mixture}", "--new_repo_id=local/deleted", f"--new_root={out}",
+                  "--operation.type=delete_episodes", "--operation.episode_indices=[2, 3]"])
     assert not metadata_path(out).exists()  # LeRobot's tool does not carry the file
     meta = read(out)
     assert [e["name"] for e in meta["embodiments"]] == TABLE  # agilex stays in the table, with no frames
@@ -94,8 +94,8 @@ def test_delete_episodes_keeps_the_table_and_the_weights_and_the_copy_trains(mix
 @pytest.mark.subprocess
 @pytest.mark.slow
 def test_split_halves_and_their_merge_keep_the_table_and_train(mixture, tiny_vlm, tmp_path):
-    run([EDIT, "--repo_id=local/mixture", f"--root={mixture}", f"--new_root={tmp_path / 'split'}",
-         "--operation.type=split", '--operation.splits={"train": [0, 2], "val": [1, 3]}'])
+    edit_dataset(["--repo_id=local/mixture", f"--root={mixture}", f"--new_root={tmp_path / 'split'}",
+                  "--operation.type=split", '--operation.splits={"train": [0, 2], "val": [1, 3]}'])
     train_root, val_root = tmp_path / "split" / "train", tmp_path / "split" / "val"
     for root in (train_root, val_root):
         assert not metadata_path(root).exists() and [e["name"] for e in read(root)["embodiments"]] == TABLE
@@ -103,9 +103,9 @@ def test_split_halves_and_their_merge_keep_the_table_and_train(mixture, tiny_vlm
     train(tiny_vlm, "local/mixture_train", train_root, tmp_path / "run_train")
 
     merged = tmp_path / "merged"
-    run([EDIT, "--new_repo_id=local/merged", f"--new_root={merged}", "--operation.type=merge",
-         "--operation.repo_ids=['local/mixture_train', 'local/mixture_val']",
-         f"--operation.roots=['{train_root}', '{val_root}']"])
+    edit_dataset(["--new_repo_id=local/merged", f"--new_root={merged}", "--operation.type=merge",
+                  "--operation.repo_ids=['local/mixture_train', 'local/mixture_val']",
+                  f"--operation.roots=['{train_root}', '{val_root}']"])
     assert [e["name"] for e in read(merged)["embodiments"]] == TABLE
     assert column(merged, EMBODIMENT_COLUMN) == [0.0] * 12 + [1.0] * 12 + [0.0] * 12 + [1.0] * 12
     weights = column(mixture, WEIGHT_COLUMN)
@@ -133,8 +133,8 @@ def test_a_merge_of_mixtures_with_different_tables_is_refused_naming_both(mixtur
     (other / "meta" / "info.json").write_text(json.dumps(info))
     merged = tmp_path / "merged"
     result = subprocess.run([EDIT, "--new_repo_id=local/merged", f"--new_root={merged}", "--operation.type=merge",
-                             "--operation.repo_ids=['local/mixture', 'local/other']",
-                             f"--operation.roots=['{mixture}', '{other}']"],
+                              "--operation.repo_ids=['local/mixture', 'local/other']",
+                              f"--operation.roots=['{mixture}', '{other}']"],
                             env=ENV, capture_output=True, text=True, timeout=600)
     output = result.stdout + result.stderr
     assert result.returncode != 0 and "Same features is expected" in output
@@ -163,8 +163,8 @@ def test_an_edited_copy_of_a_mixture_built_before_says_how_to_restore_its_file(m
     del info["features"][EMBODIMENT_COLUMN][TABLE_KEY]
     (old / "meta" / "info.json").write_text(json.dumps(info))
     out = tmp_path / "deleted"
-    run([EDIT, "--repo_id=local/old", f"--root={old}", "--new_repo_id=local/deleted", f"--new_root={out}",
-         "--operation.type=delete_episodes", "--operation.episode_indices=[0]"])
+    edit_dataset(["--repo_id=local/old", f"--root={old}", "--new_repo_id=local/deleted", f"--new_root={out}",
+                  "--operation.type=delete_episodes", "--operation.episode_indices=[0]"])
     with pytest.raises(ValueError, match=r"no embodiment table .*lerobot-edit-dataset \(delete_episodes, split, merge\)"
                                          r".*copy the original mixture's meta/vlact_mixture.json into .*deleted/meta"):
         read(out)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from factories import BIN, CAMERAS, TINY_HEAD_FLAGS, make_batch, make_config, make_stats, run, train_command
+from factories import BIN, CAMERAS, TINY_HEAD_FLAGS, edit_dataset, make_batch, make_config, make_stats, run, train_command
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.data.mixture.format import CAMERAS_KEY, EMBODIMENT_COLUMN, read_mixture_metadata
@@ -172,8 +172,8 @@ def test_a_mixture_without_the_camera_lists_has_every_camera_on_every_embodiment
 def test_an_edited_copy_keeps_the_cameras_per_embodiment(built, tmp_path):
     root, _ = built
     out = tmp_path / "aloha_only"
-    run([str(BIN / "lerobot-edit-dataset"), "--repo_id=local/cams", f"--root={root}", "--new_repo_id=local/aloha_only",
-         f"--new_root={out}", "--operation.type=delete_episodes", "--operation.episode_indices=[0, 1]"])  # LIBERO's
+    edit_dataset(["--repo_id=local/cams", f"--root={root}", "--new_repo_id=local/aloha_only", f"--new_root={out}",
+                  "--operation.type=delete_episodes", "--operation.episode_indices=[0, 1]"])  # LIBERO's
     features = json.loads((out / "meta" / "info.json").read_text())["features"]
     assert read_mixture_metadata(out, features)["embodiment_cameras"] == [[CAM0, CAM1], [CAM0]]
 
