@@ -44,7 +44,7 @@ def test_the_tables_kept_are_bounded(stock_tower, monkeypatch):
     cached = CachedPositionTables(stock_tower)
     for side in (2, 4, 6):
         cached(torch.tensor([[1, side, side]]))
-    assert [key[0] for key in cached.tables] == [((1, 4, 4),), ((1, 6, 6),)]
+    assert [key[0] for key in cached.tables] == [(1, 4, 4), (1, 6, 6)]
 
 
 def test_the_policy_tower_uses_the_tables_and_a_foreign_tower_is_refused(tiny_vlm):
@@ -68,4 +68,4 @@ def test_a_grid_from_the_patcher_is_identified_by_its_host_rows(stock_tower):
     assert getattr(grid, HOST_GRID) == ((1, 4, 6),) * 3
     cached = CachedPositionTables(stock_tower)
     torch.testing.assert_close(cached(grid), stock_tower.fast_pos_embed_interpolate(grid))
-    assert [key[0] for key in cached.tables] == [((1, 4, 6),) * 3]
+    assert [key[0] for key in cached.tables] == [(1, 4, 6)]  # one table for the three images

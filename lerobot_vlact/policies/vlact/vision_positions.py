@@ -6,8 +6,8 @@ merge-window order, repeated over the t frames. transformers builds the 4 index 
 in Python on every forward pass (`fast_pos_embed_interpolate`: a host-side loop over every patch
 of every image, then a host-to-device copy), at each training step and each action chunk, for
 grids that never change within a run. `use_cached_position_tables` builds them once per distinct
-grid (at most `MAX_GRIDS` kept) and only gathers and blends per pass: the same values, gradients
-to the table as before. A grid made by `pixels.images_to_patches` is identified by the host copy
+image grid (at most `MAX_GRIDS` kept) and only gathers and blends per pass, once per distinct
+grid of the batch: the same values, gradients to the table as before. A grid made by `pixels.images_to_patches` is identified by the host copy
 of its rows, so finding its tables reads nothing back from the device.
 """
 
@@ -45,36 +45,33 @@ def merge_order(t: int, h: int, w: int, merge: int) -> Tensor:
 
 
 class CachedPositionTables:
-    """Stands in for `visual.fast_pos_embed_interpolate(grid_thw)` -> (sum t*h*w, D)."""
+    """Stands in for `visual.fast_pos_embed_interpolate(grid_thw)` -> (sum t*h*w, D). Tables are kept
+    per image grid (t, h, w); images with the same grid share one blend per pass."""
 
     def __init__(self, visual: nn.Module):
         self.visual = visual
         self.tables: OrderedDict[tuple, tuple[Tensor, Tensor, Tensor]] = OrderedDict()
 
-    def _build(self, grids: tuple, device: torch.device, dtype: torch.dtype) -> tuple[Tensor, Tensor, Tensor]:
-        side, merge = self.visual.num_grid_per_side, self.visual.config.spatial_merge_size
-        indices, weights, orders, start = [], [], [], 0
-        for t, h, w in grids:
-            index, weight = corner_tables(side, h, w)
-            indices.append(index)
-            weights.append(weight)
-            orders.append(merge_order(t, h, w, merge) + start)
-            start += h * w
-        return (torch.cat(indices, 1).to(device), torch.cat(weights, 1).to(device, dtype),
-                torch.cat(orders).to(device))
-
-    def __call__(self, grid_thw: Tensor) -> Tensor:
-        table = self.visual.pos_embed.weight
-        rows = getattr(grid_thw, HOST_GRID, None)  # VLAct's own grids: no device read
-        key = (rows or tuple(map(tuple, grid_thw.tolist())), table.device, table.dtype)
+    def _table(self, grid: tuple[int, int, int], device: torch.device, dtype: torch.dtype):
+        key = (grid, device, dtype)
         if key not in self.tables:
-            self.tables[key] = self._build(key[0], table.device, table.dtype)
+            t, h, w = grid
+            index, weight = corner_tables(self.visual.num_grid_per_side, h, w)
+            order = merge_order(t, h, w, self.visual.config.spatial_merge_size)
+            self.tables[key] = (index.to(device), weight.to(device, dtype), order.to(device))
             if len(self.tables) > MAX_GRIDS:
                 self.tables.popitem(last=False)
         self.tables.move_to_end(key)
-        index, weight, order = self.tables[key]
-        blended = (self.visual.pos_embed(index) * weight[..., None]).sum(0)
-        return blended[order]
+        return self.tables[key]
+
+    def __call__(self, grid_thw: Tensor) -> Tensor:
+        table = self.visual.pos_embed.weight
+        rows = getattr(grid_thw, HOST_GRID, None) or tuple(map(tuple, grid_thw.tolist()))  # VLAct's: no device read
+        blends = {}
+        for grid in dict.fromkeys(rows):
+            index, weight, order = self._table(grid, table.device, table.dtype)
+            blends[grid] = (self.visual.pos_embed(index) * weight[..., None]).sum(0)[order]
+        return torch.cat([blends[grid] for grid in rows])
 
 
 def use_cached_position_tables(vlm: nn.Module) -> None:
