@@ -85,17 +85,6 @@ def test_a_mixture_camera_no_source_maps_is_refused(roots, tmp_path):
         parse_mixture_spec(data)
 
 
-def test_two_sources_of_one_embodiment_must_have_the_same_cameras(roots, tmp_path):
-    data = mixture_file(*roots, tmp_path / "m")
-    data["sources"].append({"root": str(roots[0]), "repo_id": "local/libero_top", "embodiment": "franka_libero",
-                            "cameras": {"observation.images.image": CAM0}})
-    with pytest.raises(ValueError, match=r"sources\[0\] \(local/libero\) and sources\[2\] \(local/libero_top\) both "
-                                         r"declare embodiment 'franka_libero' with different cameras "
-                                         r"\(\['observation.images.cam0', 'observation.images.cam1'\] vs "
-                                         r"\['observation.images.cam0'\]\)"):
-        parse_mixture_spec(data)
-
-
 def test_the_pretraining_template_holds_the_papers_sources_two_franka_and_three_agilex_views(tmp_path):
     """configs/mixtures/example.yaml parses, pre-trains on no downstream benchmark, and mixes 1 : 2."""
     data = yaml.safe_load((Path(__file__).resolve().parents[1] / "configs/mixtures/example.yaml").read_text())

@@ -3,8 +3,9 @@
 The policy writes the final prompt (`prompt_text.format_prompt`) with each sample's embodiment name from its
 current config (and, in a mixture, from the frame's embodiment index), so a saved pipeline that
 is reused for fine-tuning on another robot never carries a stale robot name. The step runs on the
-host before the device step, so it also copies a mixture frame's embodiment index into a plain
-list: the policy then names each sample's robot without reading the device.
+host before the device step, so it also copies a mixture frame's embodiment index and
+camera-present flag into plain lists: the policy then names each sample's robot and chooses its
+cameras without reading the device.
 """
 
 from __future__ import annotations
@@ -16,17 +17,19 @@ from lerobot.configs.types import PipelineFeatureType, PolicyFeature
 from lerobot.lerobot_types import TransitionKey
 from lerobot.processor import ProcessorStep, ProcessorStepRegistry
 
-from lerobot_vlact.data.mixture.format import EMBODIMENT_COLUMN
+from lerobot_vlact.data.mixture.format import CAMERAS_PRESENT_COLUMN, EMBODIMENT_COLUMN
 
 PROMPT_KEY = "vlact_prompt"
 EMBODIMENT_INDEX_KEY = "vlact_embodiment_index"
+CAMERAS_PRESENT_KEY = "vlact_cameras_present"
 
 
 @dataclass
 @ProcessorStepRegistry.register(name="vlact_prompt_processor")
 class VLActPromptStep(ProcessorStep):
     """complementary_data["task"] (str or B strings) -> complementary_data["vlact_prompt"] (B
-    stripped instructions), and a mixture frame's `observation.vlact_embodiment` -> B ints.
+    stripped instructions), and a mixture frame's `observation.vlact_embodiment` -> B ints and
+    `observation.vlact_cameras_present` (B, C) -> B lists of C floats.
     String work only, cheap enough to run at every environment step."""
 
     def __call__(self, transition):
@@ -43,9 +46,13 @@ class VLActPromptStep(ProcessorStep):
             if not isinstance(task, str) or not task.strip():
                 raise ValueError(f"'task'[{i}]: expected a non-empty instruction string, found {task!r}")
         complementary_data[PROMPT_KEY] = [t.strip() for t in tasks]
-        embodiment = (transition.get(TransitionKey.OBSERVATION) or {}).get(EMBODIMENT_COLUMN)
+        observation = transition.get(TransitionKey.OBSERVATION) or {}
+        embodiment = observation.get(EMBODIMENT_COLUMN)
         if embodiment is not None:
             complementary_data[EMBODIMENT_INDEX_KEY] = [int(i) for i in embodiment.reshape(-1).tolist()]
+        present = observation.get(CAMERAS_PRESENT_COLUMN)
+        if present is not None:
+            complementary_data[CAMERAS_PRESENT_KEY] = present.reshape(-1, present.shape[-1]).tolist()
         transition = transition.copy()
         transition[TransitionKey.COMPLEMENTARY_DATA] = complementary_data
         return transition

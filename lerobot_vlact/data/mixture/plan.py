@@ -26,7 +26,7 @@ from pathlib import Path
 from lerobot_vlact.embodiments import LAYOUT_DIM, Embodiment
 
 from .cleaning import RULES, GripperFit, clean_episode, is_valid_task
-from .format import EMBODIMENT_COLUMN, WEIGHT_COLUMN, embodiment_feature
+from .format import CAMERAS_PRESENT_COLUMN, EMBODIMENT_COLUMN, WEIGHT_COLUMN, cameras_present_feature, embodiment_feature
 from .sources import OpenedSource, episode_table
 from .spec import MixtureSpec
 
@@ -114,16 +114,17 @@ def embodiment_table(cleaned: list[CleanedSource]) -> list[Embodiment]:
 
 
 def embodiment_cameras(spec: MixtureSpec, table: list[Embodiment]) -> list[list[str]]:
-    """Per table entry, the mixture cameras its sources map (the spec made them agree per embodiment)."""
-    by_embodiment = {s.embodiment: s.has_cameras(spec.cameras) for s in spec.sources}
-    return [by_embodiment[e] for e in table]
+    """Per table entry, the mixture cameras any of its sources maps, in the mixture's order: the
+    cameras the policy reads when it acts as that robot (a frame's own are in its flag)."""
+    mapped = [{c for s in spec.sources if s.embodiment == e for c in s.has_cameras(spec.cameras)} for e in table]
+    return [[c for c in spec.cameras if c in cameras] for cameras in mapped]
 
 
 def mixture_features(image_size: tuple[int, int], cameras: list[str], state_dim: int, table: list[Embodiment],
                      has_cameras: list[list[str]]) -> dict:
-    """The mixture's LeRobot features: cameras as video, the 20-dim action, padded state, the two VLAct columns
-    (the embodiment column's entry also holds the table and each entry's cameras, which LeRobot's dataset tools
-    carry)."""
+    """The mixture's LeRobot features: cameras as video, the 20-dim action, padded state, the three VLAct
+    columns (the embodiment column's entry also holds the table and each entry's cameras, which LeRobot's
+    dataset tools carry)."""
     height, width = image_size
     features = {cam: {"dtype": "video", "shape": (height, width, 3), "names": ["height", "width", "channels"]}
                 for cam in cameras}
@@ -132,6 +133,7 @@ def mixture_features(image_size: tuple[int, int], cameras: list[str], state_dim:
         features["observation.state"] = {"dtype": "float32", "shape": (state_dim,), "names": None}
     features[EMBODIMENT_COLUMN] = embodiment_feature(table, has_cameras)
     features[WEIGHT_COLUMN] = {"dtype": "float32", "shape": (1,), "names": None}
+    features[CAMERAS_PRESENT_COLUMN] = cameras_present_feature(cameras)
     return features
 
 

@@ -6,7 +6,7 @@ rank complete. A task that starts again removes whatever an earlier attempt left
 half-written shard is never used.
 
 Per episode: its parquet rows are read once (pyarrow, only that episode's row group); the action
-is cleaned and put in the layout, the state padded, the embodiment id and weight filled, all as
+is cleaned and put in the layout, the state padded, the embodiment id, weight and camera-present flag filled, all as
 whole-episode numpy arrays; each camera is decoded sequentially and encoded with LeRobot's recording
 settings and the plan's `video_codec` and `video_preset`, or its stream copied (`mixture_frames`), and a mixture camera the source lacks is encoded
 from a constant placeholder frame (`format`); LeRobot's writer saves the episode (`mixture_encoder`).
@@ -28,7 +28,7 @@ from datatrove.pipeline.base import PipelineStep
 from lerobot_vlact.embodiments import Embodiment
 
 from .cleaning import GripperFit, clean_episode
-from .format import EMBODIMENT_COLUMN, PLACEHOLDER_VALUE, WEIGHT_COLUMN
+from .format import CAMERAS_PRESENT_COLUMN, EMBODIMENT_COLUMN, PLACEHOLDER_VALUE, WEIGHT_COLUMN
 from .frames import FrameError, copy_stream, image_frames, video_frames
 from .plan import read_plan
 from .sources import TargetStream, fetch_files, flat_column, mixture_encoder
@@ -141,13 +141,15 @@ def _episode_buffer(plan: dict, source: _Source, dataset, episode: dict, table) 
         raise ValueError(f"{source.name} episode {episode['episode_index']}: expected {n} data rows, "
                          f"found {table.num_rows}")
     actions = flat_column(table, "action", source.embodiment.action_dim)
+    present = np.array([c not in source.info["placeholder_cameras"] for c in plan["cameras"]], dtype=np.float32)
     layout, valid, counts = clean_episode(actions, source.embodiment, source.info["fps"], plan["chunk_size"],
                                           source.gripper)
     buffer = {"size": n, "task": [episode["task"]] * n, "episode_index": dataset.meta.total_episodes,
               "frame_index": np.arange(n), "timestamp": np.arange(n) / plan["fps"], "index": np.zeros(n, dtype=np.int64),
               "task_index": np.zeros(n, dtype=np.int64), "action": layout,
               EMBODIMENT_COLUMN: np.full((n, 1), source.info["embodiment_id"], dtype=np.float32),
-              WEIGHT_COLUMN: np.where(valid, source.info["frame_weight"], 0.0).astype(np.float32)[:, None]}
+              WEIGHT_COLUMN: np.where(valid, source.info["frame_weight"], 0.0).astype(np.float32)[:, None],
+              CAMERAS_PRESENT_COLUMN: np.tile(present, (n, 1))}
     state_dim = plan["features"].get("observation.state", {"shape": [0]})["shape"][0]
     if state_dim:
         state = np.zeros((n, state_dim), dtype=np.float32)

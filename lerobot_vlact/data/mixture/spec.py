@@ -27,9 +27,10 @@
         cameras: {observation.images.image: observation.images.cam0, observation.images.image2: observation.images.cam1}
 
 A source maps any non-empty subset of the mixture's `cameras` (ALOHA's one `top` camera beside
-LIBERO's two): a sample's prompt then holds only the images its robot has, and the columns of the
-cameras it lacks hold a constant placeholder frame (data/mixture/format.py). The cameras are
-recorded per embodiment, so two sources of one embodiment map the same mixture cameras.
+LIBERO's two): a sample's prompt then holds only the images its frame has, and the columns of the
+cameras it lacks hold a constant placeholder frame and a 0 in the frame's camera-present flag
+(data/mixture/format.py). Two sources of one embodiment may map different cameras (a Franka
+dataset with a wrist view beside one without): the flag is per frame.
 
 Every error names the file and the field (`sources[1].embodiment`), what was expected and what
 was found.
@@ -249,13 +250,6 @@ def parse_mixture_spec(data, where: str = "mixture file") -> MixtureSpec:
                 f"{where}: {first.where} and {source.where} both declare embodiment '{source.embodiment.name}' "
                 f"with different fields ({first.embodiment.spec()} vs {source.embodiment.spec()}); give one of them "
                 "its own embodiment (a file with another name)"
-            )
-        if first.has_cameras(cameras) != source.has_cameras(cameras):
-            raise ValueError(
-                f"{where}: {first.where} and {source.where} both declare embodiment '{source.embodiment.name}' "
-                f"with different cameras ({first.has_cameras(cameras)} vs {source.has_cameras(cameras)}): a "
-                "mixture records the cameras per embodiment; map the same mixture cameras in both or give one "
-                "of them its own embodiment (a file with another name)"
             )
     shard_episodes = _positive_int(data.get("shard_episodes", 64), f"{where}: 'shard_episodes'")
     codec = parse_video_codec(data.get("video_codec"), where)

@@ -83,9 +83,11 @@ class VLActConfig(PreTrainedConfig, LossFields, *FIELD_GROUPS):
             by every training run, see data/mixture/format.py; leave unset).
         mixture_sources: the mixture's sources as {"name", "embodiment", "weight"} (its mixture
             weights; filled with the table, for the model card; leave unset).
-        mixture_cameras: per entry of `mixture_embodiments`, the cameras that embodiment has (filled
-            with the table; None: every embodiment has every camera). A sample's prompt holds the
-            images of its embodiment's cameras only; leave unset.
+        mixture_cameras, mixture_flag_cameras: per entry of `mixture_embodiments`, the cameras that
+            embodiment has (None: every camera), and the cameras a frame's camera-present flag names
+            (None: no flag); filled with the table, leave unset. A training sample's prompt holds the
+            images its flag marks present, else its embodiment's; a policy acting as a robot reads that
+            robot's cameras.
         dataset_fps: control rate of the training data (filled from the dataset): the layout's
             delta end-effector slots are per-second velocities.
         embodiment_loss_weights: per-embodiment loss weight by name or alias (authors: single-arm 8,
@@ -166,6 +168,7 @@ class VLActConfig(PreTrainedConfig, LossFields, *FIELD_GROUPS):
     mixture_embodiments: list[dict] | None = None
     mixture_sources: list[dict] | None = None
     mixture_cameras: list[list[str]] | None = None
+    mixture_flag_cameras: list[str] | None = None
     dataset_fps: float | None = None
     embodiment_loss_weights: dict[str, float] = field(default_factory=dict)
     nan_actions: str = "error"

@@ -27,7 +27,7 @@ from torch import Tensor, nn
 
 from lerobot_vlact.data.captions.checkpoint import restore_caption_state, save_caption_state
 from lerobot_vlact.data.captions.stream import CaptionStream, build_caption_stream
-from lerobot_vlact.processors.prompt import PROMPT_KEY
+from lerobot_vlact.processors.prompt import CAMERAS_PRESENT_KEY, PROMPT_KEY
 from lerobot_vlact.processors.raw_state import RAW_STATE_KEY
 from lerobot_vlact.prompt_text import format_prompt
 
@@ -74,8 +74,9 @@ class VLActPolicy(PreTrainedPolicy):
             log_changes(changes, config.pretrained_path or "scratch")
             logger.info("VLAct recipe settings: %s", "; ".join(recipe_lines(config)))
         self.layout = ActionLayout(config)
-        mixture_cameras = config.mixture_cameras if config.action_mode == "mixture" else None
-        self.camera_sets = CameraSets(config.camera_keys, self.layout.names, mixture_cameras)
+        mixture = config.action_mode == "mixture"
+        self.camera_sets = CameraSets(config.camera_keys, self.layout.names, config.mixture_cameras if mixture else None,
+                                      config.mixture_flag_cameras if mixture else None)
         # LeRobot's `--eval_steps` on a held-out split: per-head metrics beside its eval_loss.
         self.held_out = HeldOutMetrics(config, dataset_stats, self.layout) if self.starts_training_run else None
         self.backbone = QwenVLBackbone(config)
@@ -203,12 +204,12 @@ class VLActPolicy(PreTrainedPolicy):
 
     def _encode(self, batch: dict) -> tuple[Tensor, Tensor]:
         """The single backbone pass of a batch: z (B, L, D) and its mask (B, L). Each sample's prompt
-        holds the images of its embodiment's cameras (`camera_sets`), chosen on the host."""
+        holds the images of the cameras its frame has (`camera_sets`), chosen on the host."""
         if PROMPT_KEY not in batch:
             raise KeyError(f"'{PROMPT_KEY}': expected from VLAct's preprocessor, found keys {sorted(batch)}")
         instructions = list(batch[PROMPT_KEY])
         embodiments = self.layout.sample_embodiments(batch, len(instructions))
-        keys, per_sample = self.camera_sets.for_samples(embodiments)
+        keys, per_sample = self.camera_sets.for_samples(embodiments, batch.get(CAMERAS_PRESENT_KEY))
         size = tuple(self.config.image_size)
         images = [
             image if tuple(image.shape[-2:]) == size

@@ -73,6 +73,7 @@ def _adopt_mixture_cameras(config, mixture: dict | None) -> list[str]:
     a run on a mixture where some robot lacks a camera says which cameras each has."""
     cameras = (mixture or {}).get("embodiment_cameras")
     config.mixture_cameras = cameras
+    config.mixture_flag_cameras = (mixture or {}).get("flag_cameras")
     if cameras is None or len({tuple(c) for c in cameras}) == 1:  # every robot has every camera
         return []
     shown = ", ".join(f"{e['name']}: {c}" for e, c in zip(mixture["embodiments"], cameras))
