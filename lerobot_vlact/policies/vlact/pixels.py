@@ -36,21 +36,19 @@ def images_to_patches(
     per-channel `mean` and `std` (C,), and grid_thw (N, 3).
 
     Patches are ordered row-major over merge windows, then within each window, as the vision
-    tower expects; h = H / P and w = W / P. The normalisation is computed in the pass that writes
-    the patch layout (one read of the images, one write of the patches). grid_thw carries its rows
-    as a host tuple too (attribute `HOST_GRID`), which the vision tower's position tables read
-    instead of the device tensor (see vision_positions.py).
+    tower expects; h = H / P and w = W / P. The images are normalised where they lie (a contiguous
+    pass), then written once into the patch layout, each frame repeated over the temporal patch
+    (half the time of normalising inside the strided layout copy: bench/patch_projection.py).
+    grid_thw carries its rows as a host tuple too (attribute `HOST_GRID`), which the vision
+    tower's position tables read instead of the device tensor (see vision_positions.py).
     """
     n, c, height, width = images.shape
     gh, gw = height // patch_size, width // patch_size
     m, p, t = merge_size, patch_size, temporal_patch_size
-    frames = images.unsqueeze(1).expand(n, t, c, height, width)
-    patches = frames.reshape(n, t, c, gh // m, m, p, gw // m, m, p)
-    patches = patches.permute(0, 3, 6, 4, 7, 2, 1, 5, 8)  # a view; the channel axis is the 6th
-    channel = (1, 1, 1, 1, 1, c, 1, 1, 1)
-    scale = (1 / std).to(images.dtype).view(channel)
-    out = torch.empty(patches.shape, dtype=images.dtype, device=images.device)
-    torch.addcmul((-mean * scale.flatten()).to(images.dtype).view(channel), patches, scale, out=out)
+    scale = (1 / std).to(images.dtype).view(1, c, 1, 1)
+    normalised = torch.addcmul((-mean.view(1, c, 1, 1) * scale).to(images.dtype), images, scale)
+    patches = normalised.view(n, c, gh // m, m, p, gw // m, m, p).permute(0, 2, 5, 3, 6, 1, 4, 7)
+    out = patches.unsqueeze(6).expand(n, gh // m, gw // m, m, m, c, t, p, p).contiguous()
     grid_thw = torch.tensor([[1, gh, gw]], device=images.device).expand(n, 3)
     setattr(grid_thw, HOST_GRID, ((1, gh, gw),) * n)
     return out.view(n * gh * gw, c * t * p * p), grid_thw
