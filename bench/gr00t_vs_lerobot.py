@@ -55,11 +55,17 @@ def vlact_policy(vlm: str, args, noise_draws: int) -> VLActPolicy:
 
 
 def stock_vision_tower(policy: VLActPolicy) -> VLActPolicy:
-    """The policy with transformers' own patch convolution and per-pass position interpolation
-    (what VLAct ran before patch_projection.py and vision_positions.py), to measure what they save."""
+    """The policy with transformers' own patch convolution, per-pass position interpolation and
+    image-by-image vision attention (what VLAct ran before patch_projection.py, vision_positions.py
+    and vision_attention.py), to measure what they save."""
+    from transformers.models.qwen3_vl.modeling_qwen3_vl import Qwen3VLVisionAttention
+
     visual = policy.backbone.vlm.model.visual
     visual.patch_embed.proj.__class__ = torch.nn.Conv3d
-    del visual.fast_pos_embed_interpolate  # the instance attribute; the class's method is back
+    del visual.fast_pos_embed_interpolate  # the instance attributes; the class's methods are back
+    del visual.forward
+    for block in visual.blocks:
+        block.attn.__class__ = Qwen3VLVisionAttention
     return policy
 
 

@@ -37,6 +37,7 @@ from .backbone_files import check_vlm_source as _check_vlm_source
 from .configuration_vlact import VLActConfig
 from .freezing import frozen_layer_count
 from .patch_projection import use_matmul_patch_projection
+from .vision_attention import use_batched_vision_attention
 from .vision_positions import use_cached_position_tables
 from .pixels import check_image_size, images_to_patches, tokens_per_image
 from .stored_config import stored_config_json
@@ -121,6 +122,7 @@ class QwenVLBackbone(nn.Module):
         self.vlm = _load_vlm(config)
         use_matmul_patch_projection(self.vlm)
         use_cached_position_tables(self.vlm)
+        use_batched_vision_attention(self.vlm)
         source = backbone_source(config)
         self.tokenizer = load_tokenizer(source)
         self.image_processor = AutoImageProcessor.from_pretrained(**source)  # saved with each checkpoint
