@@ -3,4 +3,4 @@
 Importing it registers the `vlact` policy config and VLAct's processor steps.
 """
 
-import lerobot_vlact  # noqa: F401
+import lerobot_vlact.policies.vlact  # noqa: F401

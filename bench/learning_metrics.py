@@ -18,7 +18,7 @@ from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
-import lerobot_vlact  # noqa: F401  (registers --policy.type=vlact, as LeRobot's plugin discovery does)
+import lerobot_vlact.policies.vlact  # noqa: F401  (registers --policy.type=vlact, as LeRobot's plugin discovery does)
 
 
 def held_out_episodes(meta: LeRobotDatasetMetadata, split: float) -> list[int]:

@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 PACKAGE = Path(__file__).resolve().parents[1] / "lerobot_vlact"
 
 
@@ -31,16 +33,31 @@ def files_under(folder: str) -> list[Path]:
     return sorted((PACKAGE / folder).rglob("*.py"))
 
 
-def test_importing_the_plugin_loads_no_offline_tool():
-    code = ("import json, sys, lerobot_vlact; "
+def loaded_modules(module: str) -> list[str]:
+    """The lerobot_vlact and datatrove modules a fresh interpreter holds after importing `module`."""
+    code = (f"import json, sys, {module}; "
             "print(json.dumps(sorted(m for m in sys.modules if m.startswith(('lerobot_vlact', 'datatrove')))))")
-    loaded = json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                                       timeout=300).stdout.splitlines()[-1])
+    return json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                                     timeout=300).stdout.splitlines()[-1])
+
+
+def test_importing_the_plugin_loads_no_offline_tool():
+    loaded = loaded_modules("lerobot_policy_vlact")  # what LeRobot's plugin discovery imports
     assert "lerobot_vlact.policies.vlact.modeling_vlact" in loaded  # the check sees what the import loads
     offline = [m for m in loaded if m.startswith(("lerobot_vlact.demo", "lerobot_vlact.tools", "lerobot_vlact.testing",
                                                   "datatrove"))
                or (m.startswith("lerobot_vlact.data.mixture.") and m != "lerobot_vlact.data.mixture.format")]
     assert offline == []
+
+
+def test_the_mixture_builder_loads_no_policy_and_the_package_names_it_on_first_use():
+    assert not [m for m in loaded_modules("lerobot_vlact.data.mixture.cli") if m.startswith("lerobot_vlact.policies")]
+    import lerobot_vlact
+    from lerobot_vlact.policies.vlact import VLActPolicy
+
+    assert lerobot_vlact.VLActPolicy is VLActPolicy
+    with pytest.raises(AttributeError, match="module 'lerobot_vlact' has no attribute 'VLActPolcy'"):
+        lerobot_vlact.VLActPolcy
 
 
 def test_the_mixture_builder_and_the_caption_stream_do_not_import_each_other():

@@ -38,7 +38,7 @@ CARD = """import sys
 from lerobot.configs.train import TrainPipelineConfig
 from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 from lerobot.policies.factory import make_policy
-import lerobot_vlact  # registers --policy.type=vlact, as LeRobot's plugin discovery does in lerobot-train
+import lerobot_vlact.policies.vlact  # registers --policy.type=vlact, as LeRobot's plugin discovery does in lerobot-train
 cfg = TrainPipelineConfig.from_pretrained(sys.argv[1])
 meta = LeRobotDatasetMetadata(cfg.dataset.repo_id, root=cfg.dataset.root)
 policy = make_policy(cfg.policy, ds_meta=meta)  # the run's policy, as lerobot-train builds it
