@@ -19,7 +19,7 @@ with 0 and 2 dataloader workers: `data_s` against `updt_s` from its log.
 
 With `--codecs h264,h264:ultrafast,libsvtav1` it runs only the codec sweep instead: per entry
 (the mixture file's `video_codec`, and after a colon its `video_preset`), build (a) with
-`--workers 1` (frames/s end to end and in the shard phase, CPU time, bytes per frame), then the training-time decode cost of that mixture: `LeRobotDataset`
+`--workers 1` and one episode per shard, or `--sweep-workers` and `--sweep-shard-episodes` (frames/s end to end and in the shard phase, CPU time, bytes per frame), then the training-time decode cost of that mixture: `LeRobotDataset`
 `__getitem__` (LeRobot's video decoder, 3 cameras) over --decode-samples random frames in a fresh
 process, after 5 warm-up reads.
 
@@ -125,12 +125,12 @@ def folder_bytes(root: Path) -> int:
 
 
 def mixture_yaml(path: Path, source: Path, root: Path, old: bool = False, video_codec: str | None = None,
-                 video_preset: str | None = None) -> Path:
+                 video_preset: str | None = None, shard_episodes: int = 1) -> Path:
     data = {"repo_id": "local/bench_mixture", "root": str(root), "image_size": [224, 224], "chunk_size": 50,
             "cameras": TARGETS, "sources": [{"root": str(source), "embodiment": "franka",
                                               "cameras": dict(zip(CAMERAS, TARGETS))}]}
     if not old:
-        data["shard_episodes"] = 1
+        data["shard_episodes"] = shard_episodes
     if video_codec:
         data["video_codec"] = video_codec
     if video_preset:
@@ -184,19 +184,21 @@ print(json.dumps({"ms_per_sample": (time.perf_counter() - start) / n * 1e3,
 """
 
 
-def codec_sweep(out: Path, source: Path, frames: int, codecs: list[str], samples: int) -> dict:
-    """Per codec: the (a) build with `--workers 1` and its mixture's decode cost per sample (see the module)."""
+def codec_sweep(out: Path, source: Path, frames: int, codecs: list[str], samples: int, workers: int,
+                shard_episodes: int) -> dict:
+    """Per codec: the (a) build with `--workers` and its mixture's decode cost per sample (see the module)."""
     results = {}
     for name in codecs:
         codec, _, preset = name.partition(":")
         root = out / f"mix_codec_{codec}_{preset}"
         shutil.rmtree(root, ignore_errors=True)
-        spec = mixture_yaml(out / f"codec_{codec}_{preset}.yaml", source, root, video_codec=codec, video_preset=preset)
-        run = timed_run([str(BIN / "vlact-build-mixture"), str(spec), "--workers", "1"])
+        spec = mixture_yaml(out / f"codec_{codec}_{preset}.yaml", source, root, video_codec=codec, video_preset=preset,
+                            shard_episodes=shard_episodes)
+        run = timed_run([str(BIN / "vlact-build-mixture"), str(spec), "--workers", str(workers)])
         timings = run["output"].split("seconds: ")[-1]
         phases = {k: float(v) for k, v in re.findall(r"(plan|shards|finish) ([\d.]+)", timings)}
         decode = timed_run([sys.executable, "-c", DECODE_SCRIPT, str(root), str(samples)])
-        results[name] = {"frames": frames, "seconds": run["seconds"], "frames_per_s": frames / run["seconds"],
+        results[name] = {"frames": frames, "workers": workers, "shard_episodes": shard_episodes, "seconds": run["seconds"], "frames_per_s": frames / run["seconds"],
                           "shard_frames_per_s": frames / phases["shards"], "phases_s": phases,
                           "cpu_ms_per_frame": run["cpu_s"] / frames * 1e3,
                           "bytes_per_frame": folder_bytes(root / "videos") / frames,
@@ -214,13 +216,17 @@ def main() -> None:
     parser.add_argument("--train-steps", type=int, default=12)
     parser.add_argument("--codecs", help="comma-separated video_codec[:video_preset] values: run only the codec sweep")
     parser.add_argument("--decode-samples", type=int, default=200, help="codec sweep: frames read per mixture")
+    parser.add_argument("--sweep-workers", type=int, default=1, help="codec sweep: vlact-build-mixture --workers")
+    parser.add_argument("--sweep-shard-episodes", type=int, default=1,
+                        help="codec sweep: the mixture file's shard_episodes (the builder's default is 64)")
     args = parser.parse_args()
     out = args.out.absolute()
     out.mkdir(parents=True, exist_ok=True)
     if args.codecs:
         load_start = os.getloadavg()
         source = record_source(out / f"droid_{args.episodes}x{args.steps}", args.episodes, args.steps, (180, 320))
-        results = codec_sweep(out, source, args.episodes * args.steps, args.codecs.split(","), args.decode_samples)
+        results = codec_sweep(out, source, args.episodes * args.steps, args.codecs.split(","), args.decode_samples,
+                              args.sweep_workers, args.sweep_shard_episodes)
         results["load_average"] = {"start": load_start, "end": os.getloadavg()}
         print(json.dumps(results, indent=2))
         return
