@@ -21,7 +21,7 @@ policy:
   caption_data: data/llava_recap_cc3m.json   # caption co-training data (appendix "VLM Co-training")
   caption_image_root: data/cc3m
   # caption_loss_weight: unset, the recipe's (policy.recipe: authors 0.2, paper 0.5)
-  caption_batch_size: 4                # authors: datasets.vlm_data.per_device_batch_size 4 against 16 robot samples
+  caption_batch_size: 2                # authors: --datasets.vlm_data.per_device_batch_size 2 against 16 robot samples (pretrain_qwen3_single_node.sh)
                                        # (examples/MolmoAct/train_files/starvla_cotrain_droid_molmoact_50.yaml, 44bbd16)
   embodiment_loss_weights: {franka: 8.0, agilex: 1.0}   # authors: single-arm 8x, dual-arm 1x
   wrap_loss: true                      # wrap-aware loss, 0.5 |wrapped| + 0.5 |raw|, weight 0.5

@@ -27,8 +27,8 @@ class Setting:
 
 RECIPES: dict[str, dict[str, Setting]] = {
     "authors": {
-        "caption_loss_weight": Setting(0.2, "the authors' released run (DESIGN.md; their public example YAMLs set "
-                                            f"trainer.loss_scale.vlm: 0.1, e.g. {AUTHORS_YAML})"),
+        "caption_loss_weight": Setting(0.2, f"--trainer.loss_scale.vlm 0.2 in {PRETRAIN_SH} (their example YAMLs' "
+                                            f"trainer.loss_scale.vlm: 0.1 is overridden there, e.g. {AUTHORS_YAML})"),
         "freeze_embeddings": Setting(False, "the token embeddings and the tied lm_head train with the VLM at its "
                                             "learning rate (learning_rate.qwen_vl_interface: 1.0e-05, "
                                             f"freeze_modules: '' in {AUTHORS_YAML})"),
