@@ -1,6 +1,8 @@
 """The vision tower's attention over equal-size images in one call equals transformers' image-by-image
 attention, values and gradients, and the tower only takes that path when every image has one grid."""
 
+from contextlib import contextmanager
+
 import pytest
 import torch
 from transformers import Qwen3VLForConditionalGeneration
@@ -29,6 +31,22 @@ def towers(tiny_vlm):
     return stock.model.visual, batched.model.visual
 
 
+@contextmanager
+def images_kwargs():
+    """The `IMAGES_KWARG` value each `BatchedVisionAttention` call receives in the block (None: stock path)."""
+    calls, attention = [], BatchedVisionAttention.forward
+
+    def counted(self, *args, **kwargs):
+        calls.append(kwargs.get(IMAGES_KWARG))
+        return attention(self, *args, **kwargs)
+
+    BatchedVisionAttention.forward = counted
+    try:
+        yield calls
+    finally:
+        BatchedVisionAttention.forward = attention
+
+
 def run_tower(visual, pixels, grid, probe):
     visual.zero_grad(set_to_none=True)
     out = visual(pixels, grid_thw=grid).pooler_output
@@ -42,18 +60,8 @@ def test_values_and_gradients_equal_the_stock_attention(tiny_vlm, images):
     count, height, width = images
     pixels, grid = images_to_patches(torch.rand(count, 3, height, width), HALF, HALF, 16, 2, 2)
     probe = torch.randn(count * height * width // 32 // 32, stock.config.out_hidden_size)
-    calls = []
-    attention = BatchedVisionAttention.forward
-
-    def counted(self, *args, **kwargs):
-        calls.append(kwargs.get(IMAGES_KWARG))
-        return attention(self, *args, **kwargs)
-
-    BatchedVisionAttention.forward = counted
-    try:
+    with images_kwargs() as calls:
         got, got_grads = run_tower(batched, pixels, grid, probe)
-    finally:
-        BatchedVisionAttention.forward = attention
     expected, expected_grads = run_tower(stock, pixels, grid, probe)
     assert calls == [(count, height * width // 16 // 16)] * len(stock.blocks)  # every layer: one batched call
     torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)
@@ -69,19 +77,8 @@ def test_images_of_several_sizes_or_a_grid_without_host_rows_take_the_stock_path
     mixed_pixels, mixed_grid = torch.cat([small, large]), torch.cat([grid_small, grid_large])
     setattr(mixed_grid, HOST_GRID, getattr(grid_small, HOST_GRID) + getattr(grid_large, HOST_GRID))
     plain_grid = grid_small.clone()  # no host rows
-    calls = []
-    attention = BatchedVisionAttention.forward
-
-    def counted(self, *args, **kwargs):
-        calls.append(kwargs.get(IMAGES_KWARG))
-        return attention(self, *args, **kwargs)
-
-    BatchedVisionAttention.forward = counted
-    try:
-        with torch.no_grad():
-            got = [batched(mixed_pixels, grid_thw=mixed_grid).pooler_output, batched(small, grid_thw=plain_grid).pooler_output]
-    finally:
-        BatchedVisionAttention.forward = attention
+    with images_kwargs() as calls, torch.no_grad():
+        got = [batched(mixed_pixels, grid_thw=mixed_grid).pooler_output, batched(small, grid_thw=plain_grid).pooler_output]
     assert set(calls) == {None}
     with torch.no_grad():
         torch.testing.assert_close(got[0], stock(mixed_pixels, grid_thw=mixed_grid).pooler_output)
