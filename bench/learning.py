@@ -85,7 +85,9 @@ def eval_flags(args) -> list[str]:
                f"--env.observation_height={args.size}", f"--env.observation_width={args.size}",
                f"--env.episode_length={args.max_steps}"]
     else:
-        env = ["--env.type=aloha", f"--env.task={ALOHA_TASKS[args.task]}"]
+        # LeRobot 0.6.1 makes a batch of ALOHA envs in forkserver workers that never import gym_aloha
+        # ("Namespace gym_aloha not found"): the batch steps in this process instead
+        env = ["--env.type=aloha", f"--env.task={ALOHA_TASKS[args.task]}", "--eval.use_async_envs=false"]
     return [*env, f"--eval.n_episodes={args.eval_episodes}", f"--eval.batch_size={args.eval_batch}",
             "--policy.device=cpu"]
 
