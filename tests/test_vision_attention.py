@@ -117,3 +117,19 @@ def test_the_batched_pass_reads_no_image_lengths_back_from_the_device(tiny_vlm):
             visual(pixels, grid_thw=grid)
         counts.append(syncs.count)
     assert counts[0] - counts[1] == 3 * len(stock.blocks) > 0
+
+
+def test_activation_checkpointing_recomputes_through_the_batched_path(tiny_vlm):
+    stock, batched = towers(tiny_vlm)
+    for visual in (stock, batched):
+        visual.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
+        visual.train()
+    pixels, grid = images_to_patches(torch.rand(4, 3, 64, 64), HALF, HALF, 16, 2, 2)
+    probe = torch.randn(16, stock.config.out_hidden_size)
+    with images_kwargs() as calls:
+        got, got_grads = run_tower(batched, pixels, grid, probe)
+    expected, expected_grads = run_tower(stock, pixels, grid, probe)
+    assert calls == [(4, 16)] * (2 * len(stock.blocks))  # the forward, then the recomputation in backward
+    torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)
+    for name in expected_grads:
+        torch.testing.assert_close(got_grads[name], expected_grads[name], atol=1e-4, rtol=1e-4, msg=name)
