@@ -31,7 +31,7 @@ class BatchedVisionAttention(qwen3_vl.Qwen3VLVisionAttention):
     def forward(self, hidden_states: Tensor, cu_seqlens: Tensor, rotary_pos_emb: Tensor | None = None,
                 position_embeddings: tuple[Tensor, Tensor] | None = None, **kwargs) -> Tensor:
         images = kwargs.pop(IMAGES_KWARG, None)
-        if images is None or self.config._attn_implementation != "sdpa" or self.training and self.attention_dropout:
+        if images is None or self.config._attn_implementation != "sdpa":
             return super().forward(hidden_states, cu_seqlens, rotary_pos_emb, position_embeddings, **kwargs)
         count, length = images
         seq_length = hidden_states.shape[0]
