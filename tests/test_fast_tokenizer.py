@@ -109,13 +109,22 @@ def test_a_flat_folder_without_a_chunk_shape_loads_with_one_and_is_refused_witho
         FastTokenizer.load(tmp_path)
 
 
-def test_a_sequence_that_is_not_a_whole_chunk_is_logged_and_decodes_to_zeros(fitted, caplog):
-    tokens = fitted.encode(smooth_chunks(2, 5))
+def test_a_sequence_that_is_not_a_whole_chunk_is_logged_and_takes_the_fallback(fitted, caplog):
+    chunks = smooth_chunks(2, 5)
+    tokens = fitted.encode(chunks)
+    short = tokens[1][: len(tokens[1]) // 2]
     with caplog.at_level(logging.WARNING):
-        decoded, whole = fitted.decode([tokens[0], tokens[1][: len(tokens[1]) // 2]])
-    assert whole.tolist() == [True, False]
-    assert (decoded[1] == 0).all() and not (decoded[0] == 0).all()
-    assert f"{UNDECODABLE}: sequence 1 of {len(tokens[1]) // 2} tokens decodes to" in caplog.text
+        decoded, whole = fitted.decode([tokens[0], short, [], tokens[0] + tokens[0]])
+    assert whole.tolist() == [True, False, False, False]
+    assert f"{UNDECODABLE}: sequence 1 of {len(short)} tokens decodes to" in caplog.text
+    # the fallback by hand: the coefficients the short sequence holds, the rest zero, inverted
+    kept = [ord(c) + fitted.min_token for c in fitted.bpe.decode(short)]
+    coefficients = np.zeros(T * A)
+    coefficients[: len(kept)] = kept
+    by_hand = dct_matrix(T).T @ (coefficients.reshape(T, A) / SCALE)  # orthonormal: the inverse is the transpose
+    np.testing.assert_allclose(decoded[1], by_hand, atol=1e-12)
+    assert (decoded[2] == 0).all()  # nothing decoded: the normalised mean action
+    np.testing.assert_allclose(decoded[3], decoded[0], atol=1e-12)  # too long: cut to the first chunk
 
 
 def test_bad_input_is_refused_naming_what_was_expected(fitted):

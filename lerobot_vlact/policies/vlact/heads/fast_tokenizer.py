@@ -6,7 +6,8 @@ integer, read row by row (all dims' lowest frequency first), shifted by `min_tok
 integer seen when fitting; smaller ones are clipped to it) and written as the characters with
 those code points; a byte-level BPE fitted on the training chunks turns that string into token
 ids (`vocab_size` of them). Decoding inverts each step; per element the error is at most
-0.5 * sqrt(T) / scale inside the fitted range (each DCT basis column has unit norm).
+0.5 * sqrt(T) / scale inside the fitted range (each DCT basis column has unit norm). A sequence
+that is not a whole chunk decodes by a defined fallback (see `decode`), never an exception.
 
 On disk the folder is what transformers' `ProcessorMixin.save_pretrained` writes for the FAST
 processor that LeRobot's `lerobot-train-tokenizer` and pi0_fast's `action_tokenizer_name` use:
@@ -86,20 +87,24 @@ class FastTokenizer:
 
     def decode(self, tokens: list[list[int]]) -> tuple[np.ndarray, np.ndarray]:
         """(N, T, A) chunks and an (N,) bool: whether each sequence decoded to a whole chunk. One
-        that does not is the event `UNDECODABLE`, logged, and its chunk is all zeros."""
+        that does not is the event `UNDECODABLE`, logged, and takes the fallback: its coefficients
+        are cut or zero-filled to T * A. They run lowest frequency first, so a short sequence loses
+        its highest frequencies (a smoother chunk) and an empty one is all zeros (the normalised
+        mean action)."""
         chunks = np.zeros((len(tokens), self.time_horizon, self.action_dim))
         whole = np.zeros(len(tokens), dtype=bool)
         expected = self.time_horizon * self.action_dim
         for i, ids in enumerate(tokens):
             text = self.bpe.decode(list(ids))
-            if len(text) != expected:
+            whole[i] = len(text) == expected
+            if not whole[i]:
                 logger.warning("%s: sequence %d of %d tokens decodes to %d coefficients, expected %d (%d x %d); "
-                               "its chunk is zeros", UNDECODABLE, i, len(ids), len(text), expected,
-                               self.time_horizon, self.action_dim)
-                continue
-            integers = np.fromiter(map(ord, text), dtype=np.int64, count=expected) + self.min_token
+                               "the fallback %s them", UNDECODABLE, i, len(ids), len(text), expected,
+                               self.time_horizon, self.action_dim, "cuts" if len(text) > expected else "zero-fills")
+            integers = np.zeros(expected)
+            decoded = np.fromiter(map(ord, text[:expected]), dtype=np.int64) + self.min_token
+            integers[: len(decoded)] = decoded
             chunks[i] = idct(integers.reshape(self.time_horizon, self.action_dim) / self.scale, axis=0, norm="ortho")
-            whole[i] = True
         return chunks, whole
 
     def save(self, folder: str | Path) -> Path:
