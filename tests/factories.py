@@ -9,8 +9,12 @@ import re
 import signal
 import subprocess
 import sys
+import tempfile
 import time
+from functools import cache
 from pathlib import Path
+
+import numpy as np
 
 import torch
 from lerobot.configs.types import FeatureType, PolicyFeature
@@ -38,7 +42,23 @@ def make_config(vlm: str, **overrides) -> VLActConfig:
         output_features={"action": PolicyFeature(FeatureType.ACTION, (ACTION_DIM,))},
     )
     fields.update(overrides)
-    return VLActConfig(**fields)
+    config = VLActConfig(**fields)
+    if "fast" in config.heads and config.fast_tokenizer_path is None and config.pretrained_path is None:
+        config.fast_tokenizer_path = str(fast_tokenizer_for(config.chunk_size, config.action_dim))
+    return config
+
+
+@cache
+def fast_tokenizer_for(chunk: int, dim: int) -> Path:
+    """A FAST tokenizer folder for (chunk, dim) chunks, fitted once per test process on smooth random
+    chunks at the scale of normalised actions (vocabulary 512)."""
+    from lerobot_vlact.policies.vlact.heads.fast_tokenizer import FastTokenizer
+
+    rng = np.random.default_rng(0)
+    steps = np.linspace(0, 1, chunk)[None, :, None]
+    chunks = rng.normal(0, 1, (400, 1, dim)) + rng.normal(0, 1, (400, 1, dim)) * steps
+    folder = Path(tempfile.mkdtemp(prefix="vlact_fast_")) / f"fast_{chunk}x{dim}"
+    return FastTokenizer.fit(chunks, scale=10.0, vocab_size=512).save(folder)
 
 
 def make_policy(vlm: str, seed: int = 0, stats: dict | None = None, **overrides):

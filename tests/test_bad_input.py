@@ -121,7 +121,7 @@ def test_config_field_errors(tiny_vlm):
 
 @pytest.mark.subprocess
 @pytest.mark.parametrize("args, message", [
-    (["--policy.heads=[oft,fast]"], "--policy.heads: expected a non-empty subset of ['oft', 'pi', 'gr00t'], found ['oft', 'fast']"),
+    (["--policy.heads=[oft,diffusion]"], "--policy.heads: expected a non-empty subset of ['oft', 'pi', 'gr00t', 'fast'], found ['oft', 'diffusion']"),
     (["--policy.chunk_size=0"], "--policy.chunk_size: expected >= 1, found 0"),
     (["--policy.chunk_size=4", "--policy.n_action_steps=5"],
      "--policy.n_action_steps: expected between 1 and chunk_size=4, found 5"),

@@ -96,32 +96,60 @@ def test_eval_in_libero(trained, tmp_path):
 
 
 @pytest.fixture(scope="module")
-def trained_three_heads(tiny_vlm, libero_demo, tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("runs") / "three_heads"
-    heads = ["--policy.heads=[oft,pi,gr00t]", *TINY_HEAD_FLAGS]
+def fast_tokenizer(libero_demo, tmp_path_factory) -> Path:
+    """A FAST tokenizer fitted by vlact-fit-fast-tokenizer on the demo's chunks of 4."""
+    out = tmp_path_factory.mktemp("fast") / "fast_tokenizer"
+    run([str(BIN / "vlact-fit-fast-tokenizer"), str(out), "--dataset.repo_id=local/libero_demo",
+         f"--dataset.root={libero_demo}", "--chunk-size=4"])
+    return out
+
+
+@pytest.fixture(scope="module")
+def trained_all_heads(tiny_vlm, libero_demo, fast_tokenizer, tmp_path_factory) -> Path:
+    """Every head in one run (one backbone pass a step)."""
+    out = tmp_path_factory.mktemp("runs") / "all_heads"
+    heads = [f"--policy.heads=[{','.join(HEAD_NAMES)}]", f"--policy.fast_tokenizer_path={fast_tokenizer}",
+             *TINY_HEAD_FLAGS]
     log = run(train_command(tiny_vlm, libero_demo, out, *SHORT_SCHEDULE, *heads, steps=3, image=64))
-    for name in ("loss_oft", "loss_pi", "loss_gr00t"):
-        assert name in log, name
+    for name in HEAD_NAMES:
+        assert f"loss_{name}" in log, name
     return out / "checkpoints" / "last" / "pretrained_model"
 
 
 @pytest.mark.subprocess
 @pytest.mark.libero
+def test_fast_alone_trains_and_acts_in_libero_with_its_saved_tokenizer(tiny_vlm, libero_demo, fast_tokenizer, tmp_path):
+    out = tmp_path / "fast"
+    log = run(train_command(tiny_vlm, libero_demo, out, *SHORT_SCHEDULE, "--policy.heads=[fast]",
+                            f"--policy.fast_tokenizer_path={fast_tokenizer}", steps=2, image=64))
+    assert "loss_fast" in log
+    model_dir = out / "checkpoints" / "last" / "pretrained_model"
+    moved = tmp_path / "moved_tokenizer"
+    fast_tokenizer.rename(moved)  # the checkpoint carries its own copy
+    try:
+        info, heads = eval_one_libero_episode(model_dir, tmp_path / "eval")
+    finally:
+        moved.rename(fast_tokenizer)
+    assert info["overall"]["n_episodes"] == 1 and heads == ["fast"]
+
+
+@pytest.mark.subprocess
+@pytest.mark.libero
 @pytest.mark.parametrize("head", HEAD_NAMES)
-def test_eval_three_heads_with_each_inference_head(trained_three_heads, tmp_path, head):
-    info, heads = eval_one_libero_episode(trained_three_heads, tmp_path / "eval", f"--policy.inference_head={head}")
+def test_eval_all_heads_with_each_inference_head(trained_all_heads, tmp_path, head):
+    info, heads = eval_one_libero_episode(trained_all_heads, tmp_path / "eval", f"--policy.inference_head={head}")
     assert info["overall"]["n_episodes"] == 1 and heads == [head]  # the named head acted, and only it
 
 
 @pytest.mark.subprocess
 @pytest.mark.libero
-def test_fine_tune_with_a_fresh_head(trained_three_heads, libero_demo, tmp_path):
+def test_fine_tune_with_a_fresh_head(trained_all_heads, libero_demo, tmp_path):
     out = tmp_path / "fresh_head"
-    log = run([str(BIN / "lerobot-train"), f"--policy.path={trained_three_heads}", "--policy.push_to_hub=false",
+    log = run([str(BIN / "lerobot-train"), f"--policy.path={trained_all_heads}", "--policy.push_to_hub=false",
                "--policy.device=cpu", '--policy.heads=["pi"]', "--policy.reset_heads=true",
                "--dataset.repo_id=local/libero_demo", f"--dataset.root={libero_demo}", f"--output_dir={out}",
                "--steps=2", "--batch_size=2", "--num_workers=0", "--save_freq=2", "--wandb.enable=false"])
-    assert "reset_heads: dropped" in log and "heads.oft.mlp.0.weight" in log
+    assert "reset_heads: dropped" in log and "heads.oft.mlp.0.weight" in log and "heads.fast.token_embeddings" in log
     assert "reset_heads: freshly initialised" in log
     tuned_dir = out / "checkpoints" / "last" / "pretrained_model"
     tuned = VLActPolicy.from_pretrained(tuned_dir)  # strict: its own pi head, no reset again

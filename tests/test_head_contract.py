@@ -28,9 +28,11 @@ TEST_HEADS = Path(__file__).parent / "heads_for_tests"
 
 
 def test_registry_is_the_one_list_of_heads():
-    assert HEAD_NAMES == ("oft", "pi", "gr00t")
+    assert HEAD_NAMES == ("oft", "pi", "gr00t", "fast")
     assert FLOW_HEADS == ("pi", "gr00t")
-    assert [g.__name__ for g in registry.FIELD_GROUPS] == ["OFTFields", "PIFields", "FlowFields", "GR00TFields"]
+    assert [g.__name__ for g in registry.FIELD_GROUPS] == ["OFTFields", "PIFields", "FlowFields", "GR00TFields",
+                                                           "FASTFields"]
+    assert [name for name, spec in HEADS.items() if spec.head_class.emits_tokens] == ["fast"]
     assert HEADS["oft"].head_class.compile_targets == ("forward",)
     assert HEADS["pi"].head_class.compile_targets == HEADS["gr00t"].head_class.compile_targets == ("velocity",)
 

@@ -73,8 +73,8 @@ def test_backbone_runs_once_per_step_and_once_per_chunk(tiny_vlm, monkeypatch):
     loss, info = policy.forward(batch)
     loss.backward()
     assert len(calls) == 1
-    assert set(info) == {"loss_oft", "loss_pi", "loss_gr00t"}
-    for head in FLOW_HEADS:
+    assert set(info) == {f"loss_{name}" for name in HEAD_NAMES}
+    for head in HEAD_NAMES:  # FAST: its prompt pass once, then its decoding steps through the KV cache
         policy.config.inference_head = head
         calls.clear()
         policy.predict_action_chunk(batch)
@@ -180,8 +180,8 @@ def test_loading_a_head_of_another_shape_suggests_reset_heads(tiny_vlm, tmp_path
 
 
 def test_head_config_errors(tiny_vlm):
-    with pytest.raises(VLActConfigError, match=r"--policy.heads: expected a non-empty subset .* found \['oft', 'fast'\]"):
-        make_config(tiny_vlm, heads=["oft", "fast"])
+    with pytest.raises(VLActConfigError, match=r"--policy.heads: expected a non-empty subset .* found \['oft', 'diffusion'\]"):
+        make_config(tiny_vlm, heads=["oft", "diffusion"])
     with pytest.raises(VLActConfigError, match=r"--policy.inference_head: expected one of \['oft'\], found 'pi'"):
         make_config(tiny_vlm, inference_head="pi")
     with pytest.raises(VLActConfigError, match=r"--policy.head_loss_weights: expected keys among heads"):

@@ -1,4 +1,5 @@
-"""Inference asks the host for nothing between the backbone pass and the returned chunk.
+"""Inference asks the host for nothing between the backbone pass and the returned chunk (FAST: one
+read per decoded token, to stop at its end token).
 
 Counted on CPU with `lerobot_vlact.testing.host_syncs.HostSyncs` (Tensor.item / tolist / cpu /
 numpy and bool / int / float of a tensor); the backbone pass itself (Qwen3-VL's position ids and
@@ -15,7 +16,9 @@ from factories import CAMERAS, TINY_HEADS, make_batch, make_config, make_policy,
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.embodiments import get_embodiment
-from lerobot_vlact.policies.vlact.heads import HEAD_NAMES
+from lerobot_vlact.policies.vlact.heads import HEAD_NAMES, HEADS
+
+CONTINUOUS = [name for name in HEAD_NAMES if not HEADS[name].head_class.emits_tokens]
 from lerobot_vlact.testing.host_syncs import HostSyncs
 
 
@@ -68,11 +71,21 @@ def test_predict_action_chunk_has_no_host_sync_after_the_backbone(tiny_vlm, layo
     policy, pre, _ = make_policy(tiny_vlm, heads=list(HEAD_NAMES), **TINY_HEADS, **extra)
     policy.eval()
     obs = pre(make_batch(with_action=False))
-    for head in HEAD_NAMES:
+    for head in CONTINUOUS:
         policy.config.inference_head = head
         backbone_calls, after = syncs_after_the_backbone(policy, obs)
         assert after == [], (head, after)
         assert backbone_calls > 0  # the counter was live: transformers' Qwen3-VL pass does sync
+    policy.config.inference_head = "fast"
+    decoded = []
+    sample = type(policy.heads["fast"]).sample
+    policy.heads["fast"].sample = lambda *a, **k: decoded.append(1) or sample(policy.heads["fast"], *a, **k)
+    _, after = syncs_after_the_backbone(policy, obs)
+    ours = [(name, where) for name, where in after if "/lerobot_vlact/" in where]
+    steps = len([1 for name, where in ours if name == "tolist"])
+    assert decoded and {where.split(":")[0].rsplit("/", 1)[-1] for _, where in ours} == {"fast.py"}, ours
+    bound = policy.config.chunk_size * policy.config.action_dim + 1  # every token is at least one coefficient
+    assert 1 <= steps <= bound and len(ours) == steps, ours  # one read per decoded token
 
 
 @pytest.mark.parametrize("mixture_cameras", [None, [list(CAMERAS), [CAMERAS[0]]]], ids=["all-cameras", "per-embodiment"])
@@ -96,6 +109,7 @@ def test_a_training_step_reads_the_host_once_for_logging(tiny_vlm, mixture_camer
     with HostSyncs() as syncs:
         loss, info = policy.forward(batch)
         loss.backward()
-    ours = [(name, where) for name, where in syncs.calls if "/lerobot_vlact/" in where]
-    assert len(ours) == 1 and ours[0][0] == "tolist" and "modeling_vlact.py" in ours[0][1], ours
-    assert set(info) == {"loss_oft", "loss_pi", "loss_gr00t"}
+    ours = [(name, where.split(":")[0].rsplit("/", 1)[-1]) for name, where in syncs.calls if "/lerobot_vlact/" in where]
+    # the logged losses, and FAST's tokenizer: one copy of the (B, T, 20) targets to the host
+    assert ours == [("cpu", "fast.py"), ("numpy", "fast.py"), ("tolist", "modeling_vlact.py")], ours
+    assert set(info) == {f"loss_{name}" for name in HEAD_NAMES}

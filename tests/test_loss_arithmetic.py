@@ -6,15 +6,18 @@ prediction is fixed by the test; the flow heads draw zero noise at t = 0.5 and p
 velocity whose one-step clean estimate x_t + (1 - t) v is the prediction P, so their velocity
 error is (P - A) / (1 - t) = 2 (P - A) and their wrap term reads P. The expected numbers are the
 equations written out (authors' code: starVLA/VLAct `flow_matching_loss.py` `masked_mean` and
-`QwenHybrid_xrobot_padding._compute_action_loss`; docs/claims.md).
+`QwenHybrid_xrobot_padding._compute_action_loss`; docs/claims.md). FAST's elements are its
+tokens, not the chunk's elements: its arithmetic is the last test.
 """
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 from factories import make_config
-from test_losses import AGILEX, DEG, FRANKA, HEADS, mixture_batch, mixture_policy
+from test_losses import AGILEX, CONTINUOUS, DEG, FRANKA, mixture_batch, mixture_policy
 
 from lerobot_vlact.policies.vlact.config_errors import VLActConfigError
 
@@ -71,7 +74,7 @@ def losses(tiny_vlm, monkeypatch, head_name, target, prediction, sample_weights=
     return loss.item(), per_sample.tolist()
 
 
-@pytest.mark.parametrize("head_name", HEADS)
+@pytest.mark.parametrize("head_name", CONTINUOUS)
 def test_batch_elements_divides_by_the_batchs_supervised_elements_with_weights_in_the_numerator(
         tiny_vlm, monkeypatch, head_name):
     prediction = two_robots(0.1, 0.2, inactive=5.0)
@@ -86,7 +89,7 @@ def test_batch_elements_divides_by_the_batchs_supervised_elements_with_weights_i
     assert per_sample == pytest.approx([8 * f, 1 * a], rel=1e-5)
 
 
-@pytest.mark.parametrize("head_name", HEADS)
+@pytest.mark.parametrize("head_name", CONTINUOUS)
 def test_eight_to_one_is_four_to_one_per_sample_over_batch_elements_and_eight_to_one_per_sample(
         tiny_vlm, monkeypatch, head_name):
     equal = two_robots(0.3, 0.3, inactive=5.0)  # the same error on every supervised element of both robots
@@ -98,7 +101,7 @@ def test_eight_to_one_is_four_to_one_per_sample_over_batch_elements_and_eight_to
     assert franka / agilex == pytest.approx(8 / 1, rel=1e-5)
 
 
-@pytest.mark.parametrize("head_name", HEADS)
+@pytest.mark.parametrize("head_name", CONTINUOUS)
 def test_padded_steps_are_trained_on_the_repeated_last_action_or_left_out(tiny_vlm, monkeypatch, head_name):
     # agilex's episode ends after step 1: steps 2 and 3 repeat its last action, as LeRobot pads
     target = two_robots(0.0, 0.5)
@@ -130,7 +133,7 @@ def joint_near_pi():
     return target, prediction
 
 
-@pytest.mark.parametrize("head_name", HEADS)
+@pytest.mark.parametrize("head_name", CONTINUOUS)
 def test_wrap_form_on_a_joint_near_pi(tiny_vlm, monkeypatch, head_name):
     target, prediction = joint_near_pi()
     w = (8.0, 3.0)  # embodiment weights 8 : 1 times mixture weights 1 and 3
@@ -168,3 +171,24 @@ def test_wrap_form_on_a_joint_near_pi(tiny_vlm, monkeypatch, head_name):
 def test_bad_loss_settings_name_the_flag(tiny_vlm, field, value):
     with pytest.raises(VLActConfigError, match=rf"--policy.{field}: expected .* found '{value}'"):
         make_config(tiny_vlm, **{field: value})
+
+
+def test_fast_reduces_over_the_batchs_tokens_with_weights_in_the_numerator(tiny_vlm, monkeypatch):
+    """Equal logits over FAST's n tokens: every token (and end token) costs log n. Over batch elements
+    the loss is sum_i w_i m_i log n / sum_i m_i (m_i: sample i's tokens + 1); per sample, mean_i w_i log n."""
+    expected = {}
+    for normalization in ("batch_elements", "per_sample"):
+        policy, pre = mixture_policy(tiny_vlm, ["fast"], embodiment_loss_weights=EIGHT_TO_ONE, wrap_loss=False,
+                                     loss_normalization=normalization)
+        head = policy.heads["fast"]
+        n = head.token_embeddings.shape[0]
+        monkeypatch.setattr(head, "logits", lambda states: torch.zeros(*states.shape[:-1], n))
+        batch = mixture_batch(pre, [0, 1], [1.0, 3.0])
+        tokens = [len(row) + 1 for row in head.token_ids(policy.layout.targets(batch, 4))]
+        w = (8.0 * 1.0, 1.0 * 3.0)
+        expected["batch_elements"] = (w[0] * tokens[0] + w[1] * tokens[1]) * math.log(n) / sum(tokens)
+        expected["per_sample"] = (w[0] + w[1]) / 2 * math.log(n)
+        loss, info = policy.forward(batch)
+        assert loss.item() == pytest.approx(expected[normalization], rel=1e-5), normalization
+        assert info["loss_fast"] == pytest.approx(loss.item(), rel=1e-5)
+        monkeypatch.undo()

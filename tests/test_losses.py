@@ -20,10 +20,11 @@ from factories import TINY_HEADS, make_batch, make_config, make_stats
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.embodiments import get_embodiment
-from lerobot_vlact.policies.vlact.heads import HEAD_NAMES
+from lerobot_vlact.policies.vlact.heads import HEAD_NAMES, HEADS as SPECS
 
 DEG = math.pi / 180
 HEADS = list(HEAD_NAMES)
+CONTINUOUS = [name for name in HEADS if not SPECS[name].head_class.emits_tokens]  # the wrap term applies
 FRANKA, AGILEX = get_embodiment("franka_libero"), get_embodiment("agilex")
 
 
@@ -50,21 +51,27 @@ def mixture_batch(pre, ids: list[int], weights: list[float], seed=0, ones=False)
     return pre(raw)
 
 
-def constant_error(monkeypatch, policy, head_name):
+def constant_error(monkeypatch, policy, head_name) -> float:
     """With targets 1 on every active slot, the head predicts 2 everywhere: each element's error is 1
-    (L1 for OFT; for the flow heads the noise is 0, so the target velocity is 1 and v = 2)."""
+    (L1 for OFT; for the flow heads the noise is 0, so the target velocity is 1 and v = 2). FAST's
+    logits are made equal over its n tokens: each token's cross-entropy is log(n). Returns that
+    per-element error."""
     head = policy.heads[head_name]
+    if head_name == "fast":
+        monkeypatch.setattr(head, "logits", lambda states: torch.zeros(*states.shape[:-1], head.token_embeddings.shape[0]))
+        return math.log(head.token_embeddings.shape[0])
     if head_name == "oft":
         monkeypatch.setattr(type(head), "forward", lambda self, z, inputs=None: torch.full((z.shape[0], 4, 20), 2.0))
     else:
         monkeypatch.setattr(torch, "randn_like", torch.zeros_like)
         monkeypatch.setattr(head, "velocity", lambda x_t, t, ctx: torch.full_like(x_t, 2.0))
+    return 1.0
 
 
 @pytest.mark.parametrize("head_name", HEADS)
 def test_each_embodiment_gets_its_weight_whatever_its_dims_and_the_batch_mix(tiny_vlm, monkeypatch, head_name):
     policy, pre = mixture_policy(tiny_vlm, [head_name], wrap_loss=False, loss_normalization="per_sample")
-    constant_error(monkeypatch, policy, head_name)
+    unit = constant_error(monkeypatch, policy, head_name)
     # Per-frame weights as vlact-build-mixture writes them for sources of weight 2 : 1 and
     # 300 : 100 kept frames (w / sum(w) * N / n), under LeRobot's uniform sampling.
     n_franka, n_agilex = 300, 100
@@ -76,7 +83,7 @@ def test_each_embodiment_gets_its_weight_whatever_its_dims_and_the_batch_mix(tin
         weights = [w_agilex if i else w_franka for i in ids]
         per_sample, _ = policy.forward(mixture_batch(pre, ids, weights, seed=draw, ones=True), reduction="none")
         for eid in (0, 1):
-            contributions[eid] += per_sample[torch.tensor(ids) == eid].tolist()
+            contributions[eid] += (per_sample[torch.tensor(ids) == eid] / unit).tolist()
     # a 14-dim sample counts as much as a 7-dim one: its contribution is its weight
     assert np.allclose(contributions[0], w_franka) and np.allclose(contributions[1], w_agilex)
     # so in expectation over uniform draws the embodiments' shares of the loss are 2 : 1
@@ -84,7 +91,7 @@ def test_each_embodiment_gets_its_weight_whatever_its_dims_and_the_batch_mix(tin
     assert expected_share == pytest.approx(2.0, rel=0.05)
     # a batch of one embodiment: its loss is its weight, not normalised away
     only_agilex, _ = policy.forward(mixture_batch(pre, [1, 1], [w_agilex, w_agilex], ones=True))
-    assert only_agilex.item() == pytest.approx(w_agilex, rel=1e-5)
+    assert only_agilex.item() == pytest.approx(w_agilex * unit, rel=1e-5)
 
 
 @pytest.mark.parametrize("head_name", HEADS)
@@ -137,7 +144,7 @@ def wrap_loss(tiny_vlm, monkeypatch, head_name, slot, weight, blend, sample_weig
     return total - policy.forward(batch)[0].item()
 
 
-@pytest.mark.parametrize("head_name", HEADS)
+@pytest.mark.parametrize("head_name", CONTINUOUS)
 def test_wrap_term_is_the_papers_equation_on_top_of_the_base_loss(tiny_vlm, monkeypatch, head_name):
     # weight 1, blend 1: L_total = L_action + |((a_hat - a) + pi) mod 2pi - pi|: 2 degrees
     assert wrap_loss(tiny_vlm, monkeypatch, head_name, 3, 1.0, 1.0) == pytest.approx(2 * DEG, rel=1e-3)

@@ -27,7 +27,7 @@ from collections import OrderedDict
 
 import torch
 from torch import Tensor, nn
-from transformers import AutoImageProcessor, AutoTokenizer, Qwen3VLConfig, Qwen3VLForConditionalGeneration
+from transformers import AutoImageProcessor, AutoTokenizer, DynamicCache, Qwen3VLConfig, Qwen3VLForConditionalGeneration
 from transformers.initialization import no_init_weights
 
 from lerobot_vlact.prompt_text import ACTION_QUERY_TOKEN, action_prompt
@@ -45,6 +45,7 @@ from .stored_config import stored_config_json
 PROMPT_CACHE_SIZE = 1024
 QUERY_KWARG = "vlact_action_queries"
 QUERY_MODE_KWARG = "vlact_query_mode"
+QUERY_END_KWARG = "vlact_appended_tokens"
 
 
 def to_device(tensor: Tensor, device: torch.device) -> Tensor:
@@ -55,17 +56,38 @@ def to_device(tensor: Tensor, device: torch.device) -> Tensor:
 
 
 def _place_queries(layer: nn.Module, args: tuple, kwargs: dict):
-    """Forward pre-hook of the query layer: the learned queries (K, D) are added to the last K
-    positions of its input ("observed") or replace them ("injected")."""
+    """Forward pre-hook of the query layer: the learned queries (K, D) are added to ("observed") or
+    replace ("injected") the K positions that end the prompt, before the `QUERY_END_KWARG` appended
+    token positions (0: the last K)."""
     queries = kwargs.get(QUERY_KWARG)
     if queries is None:
         return None
     hidden = args[0]
+    end = hidden.shape[1] - kwargs.get(QUERY_END_KWARG, 0)
+    start = end - queries.shape[0]
     queries = queries.to(hidden.dtype)
     if kwargs.get(QUERY_MODE_KWARG, "observed") == "observed":
-        queries = hidden[:, -queries.shape[0]:] + queries
-    placed = torch.cat([hidden[:, : -queries.shape[-2]], queries.expand(hidden.shape[0], -1, -1)], dim=1)
+        queries = hidden[:, start:end] + queries
+    placed = torch.cat([hidden[:, :start], queries.expand(hidden.shape[0], -1, -1), hidden[:, end:]], dim=1)
     return (placed, *args[1:]), kwargs
+
+
+class Continuation:
+    """The decoding steps after a backbone pass: `step(ids)` (B, 1) -> (B, 1, D) last hidden states of
+    those tokens, which attend to the pass's cached keys and values and to the earlier steps. Each
+    step's rotary position is the row's next text position (all three axes alike, as Qwen3-VL places
+    text after images), so a decoded token sits where the same token appended in training sat."""
+
+    def __init__(self, model: nn.Module, cache: DynamicCache, mask: Tensor, next_positions: Tensor):
+        self.model, self.cache, self.mask, self.next_positions = model, cache, mask, next_positions
+
+    def step(self, ids: Tensor) -> Tensor:
+        self.mask = torch.cat([self.mask, torch.ones_like(self.mask[:, :1])], dim=1)
+        positions = self.next_positions[None, :, None].expand(3, -1, 1)
+        self.next_positions = self.next_positions + 1
+        out = self.model(input_ids=ids, attention_mask=self.mask, position_ids=positions, past_key_values=self.cache,
+                         use_cache=True)
+        return out.last_hidden_state
 
 
 def load_tokenizer(source: dict):
@@ -165,18 +187,21 @@ class QwenVLBackbone(nn.Module):
             self._prompt_ids.popitem(last=False)
         return ids
 
-    def tokenize(self, prompts: list[str], n_cameras: int | list[int], n_queries: int) -> tuple[Tensor, Tensor]:
-        """Left-padded input ids and attention mask, (B, L) each, on the host; `n_cameras`: the image
-        runs of every prompt, or per prompt."""
+    def tokenize(self, prompts: list[str], n_cameras: int | list[int], n_queries: int,
+                 appended: list[list[int]] | None = None) -> tuple[Tensor, Tensor]:
+        """Input ids and attention mask, (B, L + S) each, on the host: the prompts left-padded to L;
+        `n_cameras`: the image runs of every prompt, or per prompt; `appended`: per prompt, token ids
+        after it (a token-emitting head's), right-padded to S (S = 0 without)."""
         counts = [n_cameras] * len(prompts) if isinstance(n_cameras, int) else list(n_cameras)
         rows = [self._token_ids(p, n, n_queries) for p, n in zip(prompts, counts, strict=True)]
-        length = max(len(r) for r in rows)
+        tails = appended or [[] for _ in rows]
+        length, tail = max(len(r) for r in rows), max(len(t) for t in tails)
         pad_id = self.tokenizer.pad_token_id if self.tokenizer.pad_token_id is not None else 0
-        input_ids = torch.full((len(rows), length), pad_id, dtype=torch.long)
-        mask = torch.zeros((len(rows), length), dtype=torch.long)
-        for i, row in enumerate(rows):
-            input_ids[i, length - len(row) :] = torch.tensor(row)
-            mask[i, length - len(row) :] = 1
+        input_ids = torch.full((len(rows), length + tail), pad_id, dtype=torch.long)
+        mask = torch.zeros((len(rows), length + tail), dtype=torch.long)
+        for i, (row, after) in enumerate(zip(rows, tails, strict=True)):
+            input_ids[i, length - len(row) : length + len(after)] = torch.tensor(row + list(after))
+            mask[i, length - len(row) : length + len(after)] = 1
         return input_ids, mask
 
     def rope_positions(self, input_ids: Tensor, mask: Tensor, n_images: int) -> Tensor:
@@ -189,12 +214,15 @@ class QwenVLBackbone(nn.Module):
         return positions
 
     def run(self, input_ids: Tensor, mask: Tensor, images: Tensor | None, queries: Tensor | None = None,
-            position_ids: Tensor | None = None, query_mode: str = "observed") -> Tensor:
+            position_ids: Tensor | None = None, query_mode: str = "observed", n_appended: int = 0,
+            cache: DynamicCache | None = None) -> Tensor:
         """Last hidden states (B, L, D) of the inner model; images (N, 3, H, W) in [0, 1] fill the
         <|image_pad|> runs in order of appearance (None for text-only); queries (K, D) are added to
-        ("observed") or replace ("injected") the last K positions at the query layer;
-        position_ids: precomputed (3, B, L) or None."""
-        kwargs = {} if queries is None else {QUERY_KWARG: queries, QUERY_MODE_KWARG: query_mode}
+        ("observed") or replace ("injected") the K positions before the last `n_appended` at the query
+        layer; position_ids: precomputed (3, B, L) or None; `cache`: filled with the pass's keys and
+        values (for `Continuation`)."""
+        kwargs = {} if queries is None else {QUERY_KWARG: queries, QUERY_MODE_KWARG: query_mode,
+                                             QUERY_END_KWARG: n_appended}
         if position_ids is not None:
             kwargs["position_ids"] = position_ids
         if images is not None and images.shape[0] > 0:
@@ -205,20 +233,26 @@ class QwenVLBackbone(nn.Module):
             kwargs.update(
                 pixel_values=pixel_values.to(self.vlm.dtype), image_grid_thw=grid_thw, mm_token_type_ids=mm_token_type_ids
             )
-        out = self.vlm.model(input_ids=input_ids, attention_mask=mask, use_cache=False, **kwargs)
+        out = self.vlm.model(input_ids=input_ids, attention_mask=mask, use_cache=cache is not None,
+                             past_key_values=cache, **kwargs)
         return out.last_hidden_state
 
     def forward(self, images: list[Tensor], prompts: list[str], n_queries: int, queries: Tensor | None = None,
                 sample_cameras: list[tuple[int, ...]] | None = None,
-                query_mode: str = "observed") -> tuple[Tensor, Tensor]:
+                query_mode: str = "observed", appended: list[list[int]] | None = None,
+                continuation: bool = False) -> tuple[Tensor, Tensor] | tuple[Tensor, Tensor, Continuation]:
         """queries: (n_queries, D) learned vectors of the query positions, or None (placeholders
         only); query_mode: how they meet the placeholders' states (see `run`).
         sample_cameras: per sample, the indices into `images` of the cameras its prompt holds (a
         mixture of robots with different cameras), or None: every sample holds every camera.
+        appended: per sample, token ids after the queries (see `tokenize`): z and the mask are then
+        (B, L + S); `continuation`: also return a `Continuation` of this pass (its KV cache).
         Token ids, mask and rotary positions are made on the host and copied once, asynchronously."""
         counts = [len(images)] * len(prompts) if sample_cameras is None else [len(c) for c in sample_cameras]
-        input_ids, mask = self.tokenize(prompts, counts, n_queries)
+        input_ids, mask = self.tokenize(prompts, counts, n_queries, appended)
         positions = self.rope_positions(input_ids, mask, sum(counts))
+        next_positions = positions.amax(dim=(0, 2)) + 1  # host: where each row's next text token goes
+        n_appended = max((len(t) for t in appended), default=0) if appended else 0
         device = images[0].device
         input_ids, mask, positions = (to_device(t, device) for t in (input_ids, mask, positions))
         # one image per (sample, camera it holds), in prompt order: (B * cams, 3, H, W) when all hold all
@@ -226,7 +260,11 @@ class QwenVLBackbone(nn.Module):
             stacked = torch.stack(images, dim=1).flatten(0, 1)
         else:
             stacked = torch.stack([images[c][b] for b, cameras in enumerate(sample_cameras) for c in cameras])
-        return self.run(input_ids, mask, stacked, queries, positions, query_mode), mask
+        cache = DynamicCache(config=self.vlm.config.text_config) if continuation else None
+        z = self.run(input_ids, mask, stacked, queries, positions, query_mode, n_appended, cache)
+        if continuation:
+            return z, mask, Continuation(self.vlm.model, cache, mask, to_device(next_positions, device))
+        return z, mask
 
     def caption_loss(self, input_ids: Tensor, mask: Tensor, labels: Tensor, images: Tensor | None) -> Tensor:
         """The VLM's own next-token cross-entropy; `lm_head` runs only at supervised positions."""

@@ -11,6 +11,7 @@ velocity field over `flow_steps`, reusing z and the keys/values derived from it)
 """
 
 import builtins
+import dataclasses
 import logging
 import math
 from collections import deque
@@ -52,6 +53,7 @@ from .recipes import recipe_lines
 from .stage_policy import report_inherited
 from .training_start import adopt_dataset, log_changes
 from .stored_config import adopt_stored_head_fields
+from .vocabulary_extension import extend_vocabulary
 from .weights_loading import check_finite_weights, load_policy_weights
 
 logger = logging.getLogger(__name__)
@@ -90,6 +92,9 @@ class VLActPolicy(PreTrainedPolicy):
         })
         # Every query-owning head's block of action-query tokens ends the prompt, whichever head reads.
         self.n_queries = assign_query_positions(self.heads)
+        for name, head in self.heads.items():  # a token-emitting head's tokens are new ids of the backbone's vocabulary
+            if head.emits_tokens:
+                head.first_token_id = extend_vocabulary(self.backbone.vlm, self.heads, name)
         self.query_mode = query_placement(self.heads)
         self.head_init_report: dict[str, dict] = {}
         if config.pretrained_path is None:  # a new policy: every head is fresh (else see _load_as_safetensor)
@@ -129,6 +134,12 @@ class VLActPolicy(PreTrainedPolicy):
             model, model_file, device, backbone_only, fresh_on_new_head_set=model.starts_training_run
         )
         model.config.reset_heads = False  # applied; this run's checkpoints reload their own heads
+        for name, head in model.heads.items():
+            restored = not any(k.startswith(f"heads.{name}.") for k in model.load_report["initialised"])
+            if head.emits_tokens and head.tokenizer_given and restored:
+                raise ValueError(f"--policy.fast_tokenizer_path: the checkpoint's '{name}' head was trained with the "
+                                 "tokenizer saved in the checkpoint, found another one given for it; leave the flag "
+                                 "unset to keep the checkpoint's, or pass --policy.reset_heads=true for a fresh head")
         if not model.config.use_peft:  # under an adapter the heads come from the adapter
             model._init_fresh_heads(sorted({k.split(".")[1] for k in model.load_report["initialised"]}))
         return model
@@ -146,6 +157,8 @@ class VLActPolicy(PreTrainedPolicy):
         check_finite_weights(state_dict if state_dict is not None else self.state_dict(), save_directory)
         super()._save_pretrained(save_directory, state_dict=state_dict)
         save_backbone_files(self.backbone.tokenizer, self.backbone.image_processor, save_directory)
+        for head in self.heads.values():
+            head.save_files(save_directory)
         save_caption_state(self._caption_stream, save_directory)
 
     def generate_model_card(self, dataset_repo_id, model_type, license, tags, cfg=None, dataset_meta=None):
@@ -202,9 +215,10 @@ class VLActPolicy(PreTrainedPolicy):
                            "cameras it was built or pre-trained with); they are ignored. Map your cameras onto "
                            "those names with --rename_map to train on them.", unused, list(self.config.camera_keys))
 
-    def _encode(self, batch: dict) -> tuple[Tensor, Tensor]:
-        """The single backbone pass of a batch: z (B, L, D) and its mask (B, L). Each sample's prompt
-        holds the images of the cameras its frame has (`camera_sets`), chosen on the host."""
+    def _encode(self, batch: dict, appended: list[list[int]] | None = None, continuation: bool = False):
+        """The single backbone pass of a batch: z (B, L, D) and its mask (B, L) (with `appended` token
+        ids: (B, L + S); with `continuation`: also its `Continuation`). Each sample's prompt holds the
+        images of the cameras its frame has (`camera_sets`), chosen on the host."""
         if PROMPT_KEY not in batch:
             raise KeyError(f"'{PROMPT_KEY}': expected from VLAct's preprocessor, found keys {sorted(batch)}")
         instructions = list(batch[PROMPT_KEY])
@@ -218,10 +232,36 @@ class VLActPolicy(PreTrainedPolicy):
         ]
         prompts = [format_prompt(self.layout.names[e], text) for e, text in zip(embodiments, instructions)]
         return self.backbone(images, prompts, self.n_queries, query_embeddings(self.heads), per_sample,
-                             self.query_mode)
+                             self.query_mode, appended, continuation)
 
     def _head_inputs(self, batch: dict, embodiment_id: Tensor) -> HeadInputs:
         return HeadInputs(state=batch.get(OBS_STATE), embodiment_id=embodiment_id)
+
+    def _emitting_head(self):
+        """The head whose tokens the backbone predicts (FAST), or None."""
+        return next((head for head in self.heads.values() if head.emits_tokens), None)
+
+    def _encode_for_training(self, batch: dict, targets: ActionTargets, inputs: HeadInputs):
+        """(z, z_mask, inputs) of the batch's one backbone pass. With a token-emitting head its target
+        tokens follow the prompt and the queries in that pass; z and z_mask stop before them (causal
+        attention: every other head reads what it reads without them), and the head's states and
+        targets go into `inputs`."""
+        emitting = self._emitting_head()
+        if emitting is None:
+            return (*self._encode(batch), inputs)
+        appended = emitting.token_ids(targets)
+        z, z_mask = self._encode(batch, appended)
+        prompt_length = z.shape[1] - max(len(row) for row in appended)
+        inputs = dataclasses.replace(inputs, token_states=z[:, prompt_length - 1:],
+                                     token_targets=emitting.token_targets(appended, z.device))
+        return z[:, :prompt_length], z_mask[:, :prompt_length], inputs
+
+    def _sample(self, head, batch: dict, z: Tensor, z_mask: Tensor, inputs: HeadInputs, **kwargs) -> Tensor:
+        """A head's chunk; a token-emitting head decodes through the KV cache of its own prompt pass."""
+        if head.emits_tokens:
+            z, z_mask, continuation = self._encode(batch, continuation=True)
+            inputs = dataclasses.replace(inputs, decode=continuation.step)
+        return head.sample(z, z_mask, inputs, **kwargs)
 
     def forward(self, batch: dict, reduction: str = "mean") -> tuple[Tensor, dict]:
         """Loss and per-head losses (python floats). `reduction="none"` gives the (B,) per-sample
@@ -231,11 +271,10 @@ class VLActPolicy(PreTrainedPolicy):
         if self.training and self._training_steps == 0:
             self._warn_unused_cameras(batch)
         targets: ActionTargets = self.layout.targets(batch, self.config.chunk_size)
-        z, z_mask = self._encode(batch)
-        inputs = self._head_inputs(batch, targets.embodiment_id)
+        z, z_mask, inputs = self._encode_for_training(batch, targets, self._head_inputs(batch, targets.embodiment_id))
         per_head = {name: head.loss(z, z_mask, targets, inputs) for name, head in self.heads.items()}
         if not self.training and self.held_out is not None:
-            chunks = {name: head.sample(z, z_mask, inputs).float() for name, head in self.heads.items()}
+            chunks = {name: self._sample(head, batch, z, z_mask, inputs).float() for name, head in self.heads.items()}
             self.held_out.add(batch, targets, per_head, chunks, batch.get(RAW_STATE_KEY))
         per_sample = sum(self.config.head_weight(name) * loss for name, loss in per_head.items())
         weighted = per_sample * targets.weight
@@ -284,7 +323,8 @@ class VLActPolicy(PreTrainedPolicy):
         """(B, chunk_size, native action dims) normalised actions from the inference head (in layout
         mode mapped back from the 20 slots to the acting embodiment, each joint the equivalent angle
         nearest the raw state the preprocessor kept, else the training data's range: see
-        `ActionLayout.to_native`); one backbone pass, and no host sync between it and the returned chunk.
+        `ActionLayout.to_native`); one backbone pass, and no host sync between it and the returned chunk
+        (a token-emitting head reads each decoded token to stop at its end token).
 
         Real-time chunking (flow heads, with `rtc_config`): `prev_chunk_left_over` (T, A) or
         (B, T, A), the previous chunk's unexecuted actions as this method returned them, steers
@@ -304,9 +344,9 @@ class VLActPolicy(PreTrainedPolicy):
                                        inference_delay, execution_horizon, batch_size, self.layout.to_layout)
         inputs = self._head_inputs(batch, self.layout.inference_ids(batch_size, device))
         with self._autocast(device):
-            z, z_mask = self._encode(batch)
+            z, z_mask = (None, None) if head.emits_tokens else self._encode(batch)
             sample_kwargs = {"guidance": guidance} if guidance is not None else {}
-            chunk = head.sample(z, z_mask, inputs, noise=noise, **sample_kwargs).float()
+            chunk = self._sample(head, batch, z, z_mask, inputs, noise=noise, **sample_kwargs).float()
         return self.layout.to_native(chunk, batch.get(RAW_STATE_KEY))
 
     @torch.no_grad()

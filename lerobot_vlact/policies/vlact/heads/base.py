@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 from torch import Tensor, nn
 
@@ -11,10 +13,17 @@ from torch import Tensor, nn
 @dataclass(frozen=True)
 class HeadInputs:
     """Per-sample inputs a head may read besides z: `state` (B, state_dim) normalised
-    proprioception (None without `observation.state`), `embodiment_id` (B,) long (None: row 0)."""
+    proprioception (None without `observation.state`), `embodiment_id` (B,) long (None: row 0).
+    A token-emitting head (`emits_tokens`) also gets, in training, `token_states` (B, S + 1, D), the
+    states from the last prompt position through its S appended tokens, and `token_targets`
+    (B, S + 1) what each predicts; at inference `decode`, (B, 1) token ids -> (B, 1, D) states of
+    the backbone continuing its cached pass."""
 
     state: Tensor | None = None
     embodiment_id: Tensor | None = None
+    token_states: Tensor | None = None
+    token_targets: Tensor | None = None
+    decode: Callable[[Tensor], Tensor] | None = None
 
 
 class ActionHead(nn.Module, ABC):
@@ -35,6 +44,7 @@ class ActionHead(nn.Module, ABC):
     query_mode: str = "observed"
     compile_targets: tuple[str, ...] = ()
     is_flow: bool = False  # integrates a velocity field at inference (PI, GR00T): RTC applies
+    emits_tokens: bool = False  # owns new vocabulary ids (`token_embeddings`) the backbone predicts (FAST)
 
     @classmethod
     def shape_mismatch_hint(cls, key: str, saved: tuple, wanted: tuple) -> str | None:
@@ -52,6 +62,9 @@ class ActionHead(nn.Module, ABC):
     @abstractmethod
     def sample(self, z: Tensor, z_mask: Tensor, inputs: HeadInputs, noise: Tensor | None = None) -> Tensor:
         """Predicted chunk (B, chunk_size, action_dim) for inference (`noise`: flow heads' start)."""
+
+    def save_files(self, folder: Path) -> None:
+        """Write what the head needs besides its weights into the checkpoint folder (FAST: its tokenizer)."""
 
     def init_from_pretrained(self) -> dict | None:
         """Fill the parts a fresh head takes from a pretrained model (PI: a Qwen3 language model's

@@ -12,6 +12,7 @@ import dataclasses
 from collections.abc import Iterable, Mapping
 from importlib.metadata import entry_points
 
+from .fast import FASTFields, FASTHead, build_fast
 from .flow import FlowFields
 from .gr00t import GR00TFields, GR00THead, build_gr00t
 from .oft import OFTFields, OFTHead, build_oft
@@ -23,6 +24,7 @@ BUILT_IN = (
     HeadSpec("oft", OFTHead, build_oft, (OFTFields,)),
     HeadSpec("pi", PIHead, build_pi, (PIFields, FlowFields)),
     HeadSpec("gr00t", GR00THead, build_gr00t, (GR00TFields, FlowFields)),
+    HeadSpec("fast", FASTHead, build_fast, (FASTFields,)),
 )
 
 
