@@ -98,11 +98,11 @@ def measure(variant: str, size: str, head: str, batch_size: int, steps: int, dty
 
 
 def main() -> None:
-    from lerobot_vlact.policies.vlact.heads import HEAD_NAMES
+    from lerobot_vlact.policies.vlact.heads import CONTINUOUS_HEADS
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", default="mid", choices=["tiny", "mid", "4b"])
-    parser.add_argument("--head", default="oft", choices=HEAD_NAMES)
+    parser.add_argument("--head", default="oft", choices=CONTINUOUS_HEADS)
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--steps", type=int, default=3)
     parser.add_argument("--dtype", default="float32", choices=["float32", "bfloat16"])

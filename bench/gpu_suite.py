@@ -37,11 +37,11 @@ from random_backbone import random_policy  # noqa: E402
 from lerobot.policies.rtc.configuration_rtc import RTCConfig  # noqa: E402
 from lerobot_vlact import make_vlact_pre_post_processors  # noqa: E402
 from lerobot_vlact.policies.vlact.compile import compile_policy  # noqa: E402
-from lerobot_vlact.policies.vlact.heads import HEAD_NAMES  # noqa: E402
+from lerobot_vlact.policies.vlact.heads import CONTINUOUS_HEADS  # noqa: E402
 from lerobot_vlact.policies.vlact.heads.checkpointing import enable_head_checkpointing  # noqa: E402
 from lerobot_vlact.testing.host_syncs import HostSyncs  # noqa: E402
 
-HEADS = list(HEAD_NAMES)
+HEADS = list(CONTINUOUS_HEADS)  # FAST needs a fitted tokenizer: not benchmarked here
 
 
 class Suite:

@@ -27,7 +27,7 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.policies.rtc.configuration_rtc import RTCConfig
 
 from lerobot_vlact import VLActConfig, VLActPolicy, make_vlact_pre_post_processors
-from lerobot_vlact.policies.vlact.heads import FLOW_HEADS, HEAD_NAMES, HEADS
+from lerobot_vlact.policies.vlact.heads import CONTINUOUS_HEADS, FLOW_HEADS, HEADS
 from lerobot_vlact.testing.tiny_backbone import make_config, make_tiny_backbone, make_tokenizer
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -38,7 +38,7 @@ PAPER_HEADS = dict(oft_hidden_dim=5120, pi_width=1024, pi_depth=28, pi_heads=16,
                    gr00t_width=768, gr00t_depth=16, gr00t_heads=12)
 PROXY_HEADS = dict(oft_hidden_dim=384, pi_width=256, pi_depth=3, pi_heads=4, pi_mlp_dim=768, pi_kv_heads=2, pi_head_dim=64,
                    gr00t_width=128, gr00t_depth=4, gr00t_heads=4)
-HEAD_SETS = (*([name] for name in HEAD_NAMES), list(HEAD_NAMES))
+HEAD_SETS = (*([name] for name in CONTINUOUS_HEADS), list(CONTINUOUS_HEADS))  # FAST: not benchmarked here
 
 
 def policy_config(vlm: str, heads: list[str], head_dims: dict, device: str, dtype: str, **extra) -> VLActConfig:
@@ -61,7 +61,7 @@ def param_ratios(size: str, head_dims: dict) -> dict[str, float]:
         hidden = vlm.config.text_config.hidden_size
         config = policy_config("unused", ["oft"], head_dims, "cpu", "float32")
         return {name: sum(p.numel() for p in spec.build(config, hidden, 8, 1).parameters()) / backbone
-                for name, spec in HEADS.items()}
+                for name, spec in HEADS.items() if name in CONTINUOUS_HEADS}
 
 
 def main() -> None:

@@ -67,7 +67,7 @@ def measure(variant: str, steps: int) -> dict:
     from heads import PROXY_HEADS, policy_config
 
     from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
-    from lerobot_vlact.policies.vlact.heads import HEAD_NAMES
+    from lerobot_vlact.policies.vlact.heads import CONTINUOUS_HEADS
     from lerobot_vlact.testing.tiny_backbone import make_tiny_backbone
 
     options = dict(VARIANTS[variant])
@@ -76,7 +76,7 @@ def measure(variant: str, steps: int) -> dict:
         if options.pop("caption", False):
             options.update(caption_data=write_captions(Path(tmp)), caption_batch_size=4, caption_num_workers=1)
         vlm = str(make_tiny_backbone(Path(tmp) / "vlm", size="mid"))
-        config = policy_config(vlm, list(HEAD_NAMES), PROXY_HEADS, device, "float32", **options)
+        config = policy_config(vlm, list(CONTINUOUS_HEADS), PROXY_HEADS, device, "float32", **options)
         torch.manual_seed(0)
         policy = VLActPolicy(config).to(device)
         cams = config.camera_keys

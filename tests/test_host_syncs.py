@@ -16,9 +16,9 @@ from factories import CAMERAS, TINY_HEADS, make_batch, make_config, make_policy,
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.embodiments import get_embodiment
-from lerobot_vlact.policies.vlact.heads import HEAD_NAMES, HEADS
+from lerobot_vlact.policies.vlact.heads import CONTINUOUS_HEADS, HEAD_NAMES
 
-CONTINUOUS = [name for name in HEAD_NAMES if not HEADS[name].head_class.emits_tokens]
+CONTINUOUS = list(CONTINUOUS_HEADS)
 from lerobot_vlact.testing.host_syncs import HostSyncs
 
 

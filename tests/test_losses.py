@@ -20,11 +20,11 @@ from factories import TINY_HEADS, make_batch, make_config, make_stats
 
 from lerobot_vlact import VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.embodiments import get_embodiment
-from lerobot_vlact.policies.vlact.heads import HEAD_NAMES, HEADS as SPECS
+from lerobot_vlact.policies.vlact.heads import CONTINUOUS_HEADS, HEAD_NAMES
 
 DEG = math.pi / 180
 HEADS = list(HEAD_NAMES)
-CONTINUOUS = [name for name in HEADS if not SPECS[name].head_class.emits_tokens]  # the wrap term applies
+CONTINUOUS = list(CONTINUOUS_HEADS)  # the wrap term applies
 FRANKA, AGILEX = get_embodiment("franka_libero"), get_embodiment("agilex")
 
 

@@ -12,7 +12,7 @@ from .gr00t import GR00THead  # after the contract's names (see above)
 from .oft import OFTHead
 from .pi import PIHead
 from .pi_qwen3 import PIQwen3Head
-from .registry import FLOW_HEADS, HEAD_NAMES, HEADS
+from .registry import CONTINUOUS_HEADS, FLOW_HEADS, HEAD_NAMES, HEADS
 
-__all__ = ["FLOW_HEADS", "HEADS", "HEAD_NAMES", "ActionHead", "FASTHead", "GR00THead", "HeadFields", "HeadInputs", "HeadSpec",
+__all__ = ["CONTINUOUS_HEADS", "FLOW_HEADS", "HEADS", "HEAD_NAMES", "ActionHead", "FASTHead", "GR00THead", "HeadFields", "HeadInputs", "HeadSpec",
            "OFTHead", "PIHead", "PIQwen3Head"]

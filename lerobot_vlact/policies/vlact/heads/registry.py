@@ -58,6 +58,8 @@ def _collect(specs: list[HeadSpec]) -> dict[str, HeadSpec]:
 HEADS: dict[str, HeadSpec] = _collect([*BUILT_IN, *_plugin_specs()])
 HEAD_NAMES = tuple(HEADS)
 FLOW_HEADS = tuple(name for name, spec in HEADS.items() if spec.is_flow)  # real-time chunking applies
+# The heads that predict continuous actions (all but FAST's tokens): the paper's pre-training set.
+CONTINUOUS_HEADS = tuple(name for name, spec in HEADS.items() if not spec.head_class.emits_tokens)
 # Every head's config field groups, each once, in registry order: VLActConfig derives from them.
 FIELD_GROUPS: tuple[type[HeadFields], ...] = tuple(dict.fromkeys(g for spec in HEADS.values() for g in spec.fields))
 
