@@ -26,7 +26,7 @@ def sample_error(policy, batch, noise) -> dict[str, float]:
     z, z_mask = policy._encode(batch)
     inputs = policy._head_inputs(batch, policy.layout.targets(batch, policy.config.chunk_size).embodiment_id)
     return {
-        name: (head.sample(z, z_mask, inputs, noise=noise) - batch["action"]).abs().mean().item()
+        name: (policy._sample(head, batch, z, z_mask, inputs, noise=noise) - batch["action"]).abs().mean().item()
         for name, head in policy.heads.items()
     }
 
