@@ -2,9 +2,10 @@
 
 The commands run exactly as the README shows them (in a bash shell, in WORKDIR), with scale
 arguments appended (later flags win in both argparse and draccus): the tiny backbone instead of
-Qwen3-VL-4B, small heads, few steps, CPU. Nothing is substituted inside a command.
+Qwen3-VL-4B, small heads, few steps, CPU. Nothing is substituted inside a command. `--block study`
+runs the README's head-transfer study block instead (after the recipe, in the same WORKDIR).
 
-    python scripts/run_recipe.py [--scale toy|tiny] [--workdir DIR] [--readme README.md]
+    python scripts/run_recipe.py [--block recipe|study] [--scale toy|tiny] [--workdir DIR] [--readme README.md]
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-HEADING = "## The recipe, step by step"
+HEADINGS = {"recipe": "## The recipe, step by step", "study": "## The head-transfer study"}
+HEADING = HEADINGS["recipe"]
 TINY_BACKBONE = "outputs/demo/tiny_qwen3_vl"
 
 SCALES = {  # pre-training steps; fine-tuning steps per stage (LIBERO, LoRA, ALOHA); LIBERO episodes x frames;
@@ -34,10 +36,10 @@ SCALES = {  # pre-training steps; fine-tuning steps per stage (LIBERO, LoRA, ALO
 }
 
 
-def recipe_commands(readme: Path) -> list[str]:
-    """The commands of the first ```bash block after the recipe heading (continuations joined)."""
+def recipe_commands(readme: Path, heading: str = HEADING) -> list[str]:
+    """The commands of the first ```bash block after `heading` (continuations joined)."""
     text = readme.read_text()
-    start = text.index(HEADING)
+    start = text.index(heading)
     block = re.search(r"```bash\n(.*?)```", text[start:], re.S).group(1)
     commands, current = [], ""
     for line in block.splitlines():
@@ -55,12 +57,13 @@ def scale_arguments(command: str, scale: dict) -> list[str]:
     """What the README command gets appended at this scale (by program and stage)."""
     program = command.split()[0]
     size, steps = scale["size"], scale["steps"]
-    heads = ["--policy.dtype=float32", "--policy.device=cpu", "--policy.oft_hidden_dim=128", "--policy.pi_width=64",
-             "--policy.pi_depth=2", "--policy.pi_heads=4", "--policy.pi_kv_heads=2", "--policy.pi_head_dim=16",
-             "--policy.pi_mlp_dim=128", "--policy.gr00t_width=64",
-             "--policy.gr00t_depth=2", "--policy.gr00t_heads=4", "--policy.chunk_size=10", "--policy.n_action_steps=10",
-             "--policy.optimizer_lr=1e-3", "--policy.optimizer_lr_backbone=1e-4", "--policy.scheduler_warmup_steps=10",
-             "--batch_size=8", "--num_workers=1", f"--log_freq={min(10, steps)}", "--wandb.enable=false"]
+    heads = head_arguments(steps)
+    if program == "vlact-head-transfer":  # every cell: the pre-training's backbone and scale, the LIBERO eval's
+        n = scale["finetune_steps"]["finetune"]
+        train = [*heads, f"--policy.vlm_name_or_path={TINY_BACKBONE}", f"--policy.scheduler_decay_steps={n}",
+                 f"--steps={n}", f"--save_freq={n}", f"--policy.image_size=[{scale['policy_size']},{scale['policy_size']}]"]
+        return [f"--train-flags={shlex.join(train)}",
+                f"--eval-flags={shlex.join(scale_arguments('lerobot-eval --env.type=libero', scale))}"]
     if program == "vlact-record-libero-demo":
         return ["--episodes", str(scale["episodes"]), "--max-steps", str(scale["frames"]),
                 "--height", str(size), "--width", str(size)]
@@ -83,6 +86,16 @@ def scale_arguments(command: str, scale: dict) -> list[str]:
                 f"--env.episode_length={scale['frames'] + 20}", f"--eval.n_episodes={scale['eval_episodes']}",
                 "--eval.batch_size=1"]
     return []
+
+
+def head_arguments(steps: int) -> list[str]:
+    """Small heads, chunk 10, float32 on the CPU: every training stage at a demo scale."""
+    return ["--policy.dtype=float32", "--policy.device=cpu", "--policy.oft_hidden_dim=128", "--policy.pi_width=64",
+            "--policy.pi_depth=2", "--policy.pi_heads=4", "--policy.pi_kv_heads=2", "--policy.pi_head_dim=16",
+            "--policy.pi_mlp_dim=128", "--policy.gr00t_width=64",
+            "--policy.gr00t_depth=2", "--policy.gr00t_heads=4", "--policy.chunk_size=10", "--policy.n_action_steps=10",
+            "--policy.optimizer_lr=1e-3", "--policy.optimizer_lr_backbone=1e-4", "--policy.scheduler_warmup_steps=10",
+            "--batch_size=8", "--num_workers=1", f"--log_freq={min(10, steps)}", "--wandb.enable=false"]
 
 
 def train_stage(command: str) -> str:
@@ -136,18 +149,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scale", choices=sorted(SCALES), default="toy")
     parser.add_argument("--workdir", type=Path, default=REPO)
     parser.add_argument("--readme", type=Path, default=REPO / "README.md")
+    parser.add_argument("--block", choices=sorted(HEADINGS), default="recipe")
     args = parser.parse_args(argv)
     scale = SCALES[args.scale]
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1", "TOKENIZERS_PARALLELISM": "false",
            "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}"}
-    commands = recipe_commands(args.readme)
+    commands = recipe_commands(args.readme, HEADINGS[args.block])
     logs = []
     for number, command in enumerate(commands, 1):
         extra = " ".join(shlex.quote(a) for a in scale_arguments(command, scale))
         print(f"\n== [{number}/{len(commands)}] {command}" + (f"\n   + {extra}" if extra else ""), flush=True)
         started = time.time()
         stage = {"lerobot-train": train_stage(command)}.get(command.split()[0], command.split()[0])
-        log = args.workdir / "outputs/demo/logs" / f"{number:02d}_{stage}.log"
+        log = args.workdir / "outputs/demo/logs" / f"{args.block}_{number:02d}_{stage}.log"
         code = run_logged(f"{command} {extra}", args.workdir, env, log)
         if code != 0:
             print(f"== step {number} failed (exit {code}): {command}; its output: {log}", file=sys.stderr)

@@ -1,4 +1,5 @@
-"""`vlact-head-transfer STUDY.yaml`: the head-transfer matrix from stock commands, resumable, on SLURM too."""
+"""`vlact-head-transfer STUDY.yaml`: the head-transfer matrix from stock commands, resumable, on SLURM too.
+The README's 2 x 2 study with LIBERO evaluation runs in tests/test_readme.py."""
 
 from __future__ import annotations
 
@@ -50,6 +51,7 @@ def started(output: str) -> list[str]:
     (lambda s: s.update(eval=["--env.type=metaworld"]),
      r"eval: --env.type=metaworld needs the simulator package 'metaworld', which is not installed"),
     (lambda s: s.update(eval=["--env.type=carla"]), r"eval: expected --env.type=<one of \[.*'libero'.*\]>, found 'carla'"),
+    (lambda s: s.update(rename_map=["observation.images.image"]), r"rename_map: expected a mapping of camera keys"),
 ])
 def test_a_bad_study_file_is_refused_before_any_training_naming_the_field(tiny_vlm, tmp_path, change, message):
     data = tmp_path / "data"
@@ -80,7 +82,9 @@ def test_shared_pre_training_runs_once_and_every_cell_is_a_stock_command(tiny_vl
     data = tmp_path / "data"
     (data / "meta").mkdir(parents=True)
     (data / "meta" / "info.json").write_text("{}")
-    study = load_study(study_file(tmp_path, tiny_vlm, data, [[], ["oft"], ["oft", "fast"]], ["oft", "fast"], EVAL))
+    cams = {"observation.images.image": "observation.images.cam0"}
+    study = load_study(study_file(tmp_path, tiny_vlm, data, [[], ["oft"], ["oft", "fast"]], ["oft", "fast"], EVAL,
+                                  rename_map=cams))
     cells = {cell.name: cell for cell in plan(study)}
     assert sorted(n for n in cells if n.startswith("pretrain-")) == ["pretrain-oft", "pretrain-oft+fast"]
     assert len([n for n in cells if n.startswith("finetune-")]) == len([n for n in cells if n.startswith("eval-")]) == 6
@@ -92,37 +96,13 @@ def test_shared_pre_training_runs_once_and_every_cell_is_a_stock_command(tiny_vl
     assert tuned.after == ("pretrain-oft+fast", "tokenizer-finetune")
     scratch = cells["finetune-scratch-oft"].command
     assert "--policy.type=vlact" in scratch and f"--policy.vlm_name_or_path={tiny_vlm}" in scratch
+    # the cameras are renamed for a pre-trained policy only (LeRobot refuses a rename map from scratch)
+    rename = f"--rename_map={json.dumps(cams)}"
+    assert rename in tuned.command and rename in cells["eval-oft+fast-fast"].command
+    assert not any(f.startswith("--rename_map") for f in (*scratch, *cells["eval-scratch-oft"].command))
     assert cells["eval-oft-fast"].command[0] == str(BIN / "lerobot-eval")
     # the pre-training mixture's tokenizer sees its actions as they are; a robot's, normalised
     assert "--normalization=MEAN_STD" in cells["tokenizer-pretrain"].command
-
-
-@pytest.mark.slow
-@pytest.mark.subprocess
-@pytest.mark.libero
-def test_a_two_by_two_study_writes_the_matrix_its_table_and_heatmap(tiny_vlm, libero_demo, tmp_path):
-    path = study_file(tmp_path, tiny_vlm, libero_demo, [[], ["oft"]], ["oft", "fast"], EVAL)
-    output = run([str(BIN / "vlact-head-transfer"), str(path)], timeout=1800)
-    out = tmp_path / "study"
-    dry = run([str(BIN / "vlact-head-transfer"), str(path), "--dry-run"])
-    for cell in plan(load_study(path)):  # each command was printed before it ran, and is done
-        assert f"# {cell.name} (done)" in dry and f"start cell {cell.name}" in output
-    results = json.loads((out / "results.json").read_text())
-    entries = {(e["row"], e["head"]): e for e in results["entries"]}
-    assert set(entries) == {("scratch", "oft"), ("scratch", "fast"), ("oft", "oft"), ("oft", "fast")}
-    for (row, head), entry in entries.items():
-        info = json.loads((out / "cells" / f"eval-{row}-{head}" / "eval" / "eval_info.json").read_text())
-        assert entry["success"] == info["overall"]["pc_success"]
-        log = (out / "cells" / f"finetune-{row}-{head}" / "log.txt").read_text()
-        logged = re.findall(rf"held-out: \d+ frames, .*l1_{head}=([0-9.e-]+)", log)
-        assert entry["held_out_l1"] == pytest.approx(float(logged[-1])) and entry["held_out_l1"] > 0
-        if row == "oft":
-            base = entries[("scratch", head)]
-            assert entry["held_out_l1_delta"] == pytest.approx(entry["held_out_l1"] - base["held_out_l1"])
-            assert entry["success_delta"] == pytest.approx(entry["success"] - base["success"])
-    table = (out / "results.md").read_text()
-    assert "| pre-training heads | oft | fast |" in table and "## success rate (%)" in table
-    assert (out / "heatmap.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.mark.slow

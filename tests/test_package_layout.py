@@ -45,7 +45,7 @@ def test_importing_the_plugin_loads_no_offline_tool():
     loaded = loaded_modules("lerobot_policy_vlact")  # what LeRobot's plugin discovery imports
     assert "lerobot_vlact.policies.vlact.modeling_vlact" in loaded  # the check sees what the import loads
     offline = [m for m in loaded if m.startswith(("lerobot_vlact.demo", "lerobot_vlact.tools", "lerobot_vlact.testing",
-                                                  "datatrove"))
+                                                  "lerobot_vlact.study", "datatrove", "submitit"))
                or (m.startswith("lerobot_vlact.data.mixture.") and m != "lerobot_vlact.data.mixture.format")]
     assert offline == []
 

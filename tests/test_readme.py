@@ -57,7 +57,7 @@ def test_the_runner_reads_the_readme_recipe_verbatim():
 @pytest.mark.libero
 def test_the_readme_shows_only_the_two_commands_and_the_recipe():
     blocks = code_blocks()
-    assert [lang for lang, _ in blocks] == ["bash", "bash"]
+    assert [lang for lang, _ in blocks] == ["bash", "bash", "bash"]
     commands = [line.split("#")[0].strip() for line in blocks[0][1].splitlines() if line.split("#")[0].strip()]
     assert commands == ["bash scripts/demo.sh", "bash scripts/test.sh"]
     assert "bash scripts/test.sh" in (REPO / ".ci" / "run").read_text()
@@ -66,6 +66,8 @@ def test_the_readme_shows_only_the_two_commands_and_the_recipe():
         "vlact-record-libero-demo", "vlact-record-aloha-demo", "vlact-make-demo-captions", "vlact-build-mixture",
         "lerobot-train", "lerobot-train", "lerobot-train", "lerobot-train", "lerobot-eval", "lerobot-train",
         "lerobot-eval"]
+    assert run_recipe.recipe_commands(REPO / "README.md", run_recipe.HEADINGS["study"]) == [
+        "vlact-head-transfer configs/studies/demo.yaml"]
 
 
 @pytest.fixture(scope="module")
@@ -167,3 +169,37 @@ def test_demo_pretrains_on_both_simulators_and_acts_in_aloha_with_its_one_camera
     assert evaluation["overall"]["n_episodes"] == 1
     eval_log = (logs / "11_lerobot-eval.log").read_text()
     assert acting_heads(eval_log) == ["oft"]
+
+
+@pytest.mark.subprocess
+@pytest.mark.libero
+def test_the_readme_head_transfer_study_runs_on_the_demo_data_and_writes_its_matrix(demo):
+    """The README's study block, verbatim, at the tiny scale, after the recipe: 1 pre-training, 4 fine-tunings
+    and 4 LIBERO evaluations, then the matrix with its differences from the from-scratch row."""
+    result = subprocess.run([sys.executable, str(REPO / "scripts" / "run_recipe.py"), "--block", "study", "--scale",
+                             "tiny", "--workdir", str(demo)], env=ENV, capture_output=True, text=True, timeout=2400)
+    output = result.stdout + result.stderr
+    assert result.returncode == 0, output[-6000:]
+    assert re.findall(r"^== \[1/1\] (.*)$", output, re.M) == ["vlact-head-transfer configs/studies/demo.yaml"]
+    out = demo / "outputs/demo/study"
+    names = ["pretrain-oft+pi+gr00t", *(f"{kind}-{row}-{head}" for row in ("scratch", "oft+pi+gr00t")
+                                        for head in ("oft", "pi") for kind in ("finetune", "eval"))]
+    assert sorted(re.findall(r"start cell (\S+)", output)) == sorted(names)  # shared pre-training: once
+    results = json.loads((out / "results.json").read_text())
+    entries = {(e["row"], e["head"]): e for e in results["entries"]}
+    assert set(entries) == {(row, head) for row in ("scratch", "oft+pi+gr00t") for head in ("oft", "pi")}
+    for (row, head), entry in entries.items():
+        info = json.loads((out / "cells" / f"eval-{row}-{head}" / "eval" / "eval_info.json").read_text())
+        assert entry["success"] == info["overall"]["pc_success"]
+        log = (out / "cells" / f"finetune-{row}-{head}" / "log.txt").read_text()
+        logged = re.findall(rf"held-out: \d+ frames, .*l1_{head}=([0-9.e-]+)", log)
+        assert entry["held_out_l1"] == pytest.approx(float(logged[-1])) and entry["held_out_l1"] > 0
+        if row != "scratch":
+            base = entries[("scratch", head)]
+            assert entry["held_out_l1_delta"] == pytest.approx(entry["held_out_l1"] - base["held_out_l1"])
+            assert entry["success_delta"] == pytest.approx(entry["success"] - base["success"])
+    tuned = json.loads((out / "cells" / "finetune-oft+pi+gr00t-pi" / "done.json").read_text())["command"]
+    assert f"--policy.path={out.resolve()}/cells/pretrain-oft+pi+gr00t/train/checkpoints/last/pretrained_model" in tuned
+    table = (out / "results.md").read_text()
+    assert "| pre-training heads | oft | pi |" in table and "## success rate (%)" in table and "| oft+pi+gr00t |" in table
+    assert (out / "heatmap.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -8,7 +8,8 @@
 - `finetune-<heads>-<head>`: `lerobot-train` on the downstream data with one fresh head, from that
   pre-training run's checkpoint (`--policy.path`, `--policy.reset_heads=true`) or, for the
   from-scratch row, from the backbone; `--dataset.eval_split` and `--eval_steps` at its last step
-  log the held-out action error;
+  log the held-out action error; the study's `rename_map` maps the downstream cameras onto a
+  pre-trained policy's (never for the from-scratch row, which LeRobot refuses);
 - `eval-<heads>-<head>`: `lerobot-eval` of that checkpoint, when the study names an environment.
 
 A cell's folder is `output_dir/cells/<name>`; its commands write there only.
@@ -92,9 +93,10 @@ def plan(study: Study) -> list[Cell]:
     for heads in study.head_sets:
         for head in study.finetune_heads:
             name = f"finetune-{row_name(heads)}-{head}"
+            rename = [f"--rename_map={json.dumps(study.rename_map)}"] if heads and study.rename_map else []
             if heads:
                 start = [f"--policy.path={folder(study, 'pretrain-' + row_name(heads)) / CHECKPOINT}",
-                         f'--policy.heads=["{head}"]', "--policy.reset_heads=true"]
+                         f'--policy.heads=["{head}"]', "--policy.reset_heads=true", *rename]
                 after = [f"pretrain-{row_name(heads)}"]
             else:
                 start, after = [*scratch, f"--policy.heads=[{head}]"], []
@@ -105,7 +107,7 @@ def plan(study: Study) -> list[Cell]:
                               heads, head))
             if study.eval_flags is not None:
                 eval_name = f"eval-{row_name(heads)}-{head}"
-                command = (str(BIN / "lerobot-eval"), f"--policy.path={folder(study, name) / CHECKPOINT}",
+                command = (str(BIN / "lerobot-eval"), f"--policy.path={folder(study, name) / CHECKPOINT}", *rename,
                            f"--output_dir={folder(study, eval_name) / 'eval'}", *study.eval_flags)
                 cells.append(Cell(eval_name, "eval", command, (name,), heads, head))
     return cells

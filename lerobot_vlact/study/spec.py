@@ -12,6 +12,9 @@
       eval_split: 0.1                       # held-out episodes for the action error (LeRobot's --dataset.eval_split)
       flags: [--steps=600, --batch_size=8]  # --steps is required: the held-out error is measured at the last step
     eval: [--env.type=libero, --env.task=libero_object, --env.task_ids=[0], --eval.n_episodes=10]  # or omit: held-out error only
+    rename_map: {observation.images.image: observation.images.cam0}  # the downstream cameras onto the pre-trained
+                                            # policy's: --rename_map of the pre-trained rows' fine-tuning and evaluation
+                                            # (LeRobot refuses it for a policy trained from scratch)
     fast_tokenizer: [--vocab-size=1024]     # flags of vlact-fit-fast-tokenizer, fitted once per dataset a FAST head trains on
     slurm: {partition: gpu, timeout_min: 600, gpus_per_node: 1}   # submitit parameters of --launcher slurm
 
@@ -62,6 +65,7 @@ class Study:
     eval_flags: tuple[str, ...] | None
     tokenizer_flags: tuple[str, ...] = ()
     slurm: dict = field(default_factory=dict)
+    rename_map: dict = field(default_factory=dict)
 
     @property
     def finetune_steps(self) -> int:
@@ -159,11 +163,14 @@ def load_study(path: str | Path) -> Study:
     slurm = data.get("slurm") or {}
     if not isinstance(slurm, dict):
         raise StudyError(f"slurm: expected a mapping of submitit parameters, found {slurm!r}")
+    rename_map = data.get("rename_map") or {}
+    if not isinstance(rename_map, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in rename_map.items()):
+        raise StudyError(f"rename_map: expected a mapping of camera keys to camera keys, found {rename_map!r}")
     return Study(
         path=path.resolve(), output_dir=Path(_require(data, "output_dir", str, "")).resolve(),
         backbone=data.get("backbone", "Qwen/Qwen3-VL-4B-Instruct"), pretrain_dataset=_dataset(pretrain, "pretrain."),
         head_sets=sets, pretrain_flags=_flags(pretrain, "flags", "pretrain."),
         finetune_dataset=_dataset(finetune, "finetune."), finetune_heads=heads, eval_split=float(split),
         finetune_flags=finetune_flags, eval_flags=_eval_flags(data),
-        tokenizer_flags=_flags(data, "fast_tokenizer", ""), slurm=slurm,
+        tokenizer_flags=_flags(data, "fast_tokenizer", ""), slurm=slurm, rename_map=rename_map,
     )
