@@ -161,7 +161,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\n== [{number}/{len(commands)}] {command}" + (f"\n   + {extra}" if extra else ""), flush=True)
         started = time.time()
         stage = {"lerobot-train": train_stage(command)}.get(command.split()[0], command.split()[0])
-        log = args.workdir / "outputs/demo/logs" / f"{args.block}_{number:02d}_{stage}.log"
+        prefix = "" if args.block == "recipe" else f"{args.block}_"  # the recipe's logs keep their names
+        log = args.workdir / "outputs/demo/logs" / f"{prefix}{number:02d}_{stage}.log"
         code = run_logged(f"{command} {extra}", args.workdir, env, log)
         if code != 0:
             print(f"== step {number} failed (exit {code}): {command}; its output: {log}", file=sys.stderr)
