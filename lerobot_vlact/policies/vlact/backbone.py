@@ -251,7 +251,6 @@ class QwenVLBackbone(nn.Module):
         counts = [len(images)] * len(prompts) if sample_cameras is None else [len(c) for c in sample_cameras]
         input_ids, mask = self.tokenize(prompts, counts, n_queries, appended)
         positions = self.rope_positions(input_ids, mask, sum(counts))
-        next_positions = positions.amax(dim=(0, 2)) + 1  # host: where each row's next text token goes
         n_appended = max((len(t) for t in appended), default=0) if appended else 0
         device = images[0].device
         input_ids, mask, positions = (to_device(t, device) for t in (input_ids, mask, positions))
@@ -263,7 +262,8 @@ class QwenVLBackbone(nn.Module):
         cache = DynamicCache(config=self.vlm.config.text_config) if continuation else None
         z = self.run(input_ids, mask, stacked, queries, positions, query_mode, n_appended, cache)
         if continuation:
-            return z, mask, Continuation(self.vlm.model, cache, mask, to_device(next_positions, device))
+            next_positions = positions.amax(dim=(0, 2)) + 1  # where each row's next text token goes
+            return z, mask, Continuation(self.vlm.model, cache, mask, next_positions)
         return z, mask
 
     def caption_loss(self, input_ids: Tensor, mask: Tensor, labels: Tensor, images: Tensor | None) -> Tensor:
