@@ -12,6 +12,12 @@ paper's head sizes.
     .venv/bin/python bench/heads.py --size 4b        # on a GPU
     .venv/bin/python bench/heads.py --no-compile     # skip the compile row (minutes of compiling)
     .venv/bin/python bench/heads.py --only-rtc-compile   # only the RTC and compile rows
+    .venv/bin/python bench/heads.py --fast --no-compile  # and the FAST rows: [fast], all four heads
+
+FAST's tokenizer is fitted on smooth random chunks (a sum of low-frequency cosines per dim). Its
+inference time depends on how many tokens greedy decoding emits before the end token (at most
+chunk x dims + 1): an untrained head rarely stops early, so the figure is near the worst case; the
+tokens decoded per chunk are printed beside it.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ from lerobot.policies.rtc.configuration_rtc import RTCConfig
 
 from lerobot_vlact import VLActConfig, VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.policies.vlact.heads import CONTINUOUS_HEADS, FLOW_HEADS, HEADS
+from lerobot_vlact.policies.vlact.heads.fast_tokenizer import FastTokenizer
 from lerobot_vlact.testing.tiny_backbone import make_config, make_tiny_backbone, make_tokenizer
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -38,7 +45,8 @@ PAPER_HEADS = dict(oft_hidden_dim=5120, pi_width=1024, pi_depth=28, pi_heads=16,
                    gr00t_width=768, gr00t_depth=16, gr00t_heads=12)
 PROXY_HEADS = dict(oft_hidden_dim=384, pi_width=256, pi_depth=3, pi_heads=4, pi_mlp_dim=768, pi_kv_heads=2, pi_head_dim=64,
                    gr00t_width=128, gr00t_depth=4, gr00t_heads=4)
-HEAD_SETS = (*([name] for name in CONTINUOUS_HEADS), list(CONTINUOUS_HEADS))  # FAST: not benchmarked here
+HEAD_SETS = (*([name] for name in CONTINUOUS_HEADS), list(CONTINUOUS_HEADS))
+FAST_HEAD_SETS = (["fast"], [*CONTINUOUS_HEADS, "fast"])  # with --fast
 
 
 def policy_config(vlm: str, heads: list[str], head_dims: dict, device: str, dtype: str, **extra) -> VLActConfig:
@@ -73,6 +81,7 @@ def main() -> None:
     parser.add_argument("--rtc-delay", type=int, default=4, help="inference_delay of the RTC row")
     parser.add_argument("--no-compile", action="store_true", help="skip the compile on/off row")
     parser.add_argument("--only-rtc-compile", action="store_true", help="skip the head-set rows")
+    parser.add_argument("--fast", action="store_true", help="add the FAST rows (a tokenizer fitted here)")
     args = parser.parse_args()
     device = "cuda" if torch.cuda.is_available() else "cpu"
     dtype = args.dtype or ("bfloat16" if device == "cuda" else "float32")
@@ -90,10 +99,12 @@ def main() -> None:
         batch["observation.state"] = torch.randn(args.batch_size, 8)
         stats = {k: {"mean": torch.zeros(d), "std": torch.ones(d)} for k, d in (("action", 7), ("observation.state", 8))}
         autocast = torch.autocast(device, dtype=getattr(torch, dtype), enabled=dtype != "float32")
+        fast = {"fast_tokenizer_path": str(fit_fast_tokenizer(Path(tmp) / "fast"))} if args.fast else {}
         train, infer, rtc = {}, {}, {}
-        for heads in [*([name] for name in FLOW_HEADS), HEAD_SETS[-1]] if args.only_rtc_compile else HEAD_SETS:
+        head_sets = (*HEAD_SETS, *(FAST_HEAD_SETS if args.fast else ()))
+        for heads in [*([name] for name in FLOW_HEADS), HEAD_SETS[-1]] if args.only_rtc_compile else head_sets:
             torch.manual_seed(0)
-            config = policy_config(vlm, heads, head_dims, device, dtype)
+            config = policy_config(vlm, heads, head_dims, device, dtype, **(fast if "fast" in heads else {}))
             policy = VLActPolicy(config).to(device)
             pre, _ = make_vlact_pre_post_processors(config, stats)
             inputs = pre(dict(batch))
@@ -107,7 +118,10 @@ def main() -> None:
                     if steps:
                         policy.heads[heads[0]].steps = steps
                     key = heads[0] + (f"@{steps}" if steps else "")
+                    lengths = decoded_lengths(policy.heads["fast"]) if heads[0] == "fast" else None
                     infer[key] = timed(lambda: policy.predict_action_chunk(inputs), args.repeats, device)
+                    if lengths is not None:
+                        fast_tokens = sum(lengths) / len(lengths)
             if len(heads) == 1 and heads[0] in FLOW_HEADS:
                 policy.eval()
                 rtc[heads[0]] = rtc_latency(policy, inputs, args.rtc_delay, args.repeats, device)
@@ -120,6 +134,8 @@ def main() -> None:
         print("predict_action_chunk (s, ratio to oft):")
         for key, value in infer.items():
             print(f"  {key:16s} {value:8.4f}  x{value / infer['oft']:.3f}")
+        if "fast" in infer:
+            print(f"  (fast: {fast_tokens:.1f} tokens decoded a chunk, at most 50 x 7 + the end token)")
     print(f"RTC chunk at 4 steps, delay {args.rtc_delay} (s, plain -> rtc, ratio to its own plain chunk):")
     for key, (plain, guided) in rtc.items():
         print(f"  {key:16s} {plain:8.4f} -> {guided:8.4f}  x{guided / plain:.3f}")
@@ -128,6 +144,27 @@ def main() -> None:
               "(s, eager -> compiled, ratio):")
         for key, (eager, fast) in compiled.items():
             print(f"  {key:16s} {eager:8.4f} -> {fast:8.4f}  x{fast / eager:.3f}")
+
+
+def fit_fast_tokenizer(folder: Path) -> Path:
+    """A FAST tokenizer of (50, 7) chunks fitted on 256 smooth random chunks (low-frequency cosines)."""
+    generator = torch.Generator().manual_seed(0)
+    steps = torch.linspace(0, torch.pi, 50)[None, :, None, None]
+    amplitude = torch.randn(256, 1, 7, 3, generator=generator) / torch.arange(1, 4)
+    chunks = (amplitude * torch.cos(steps * torch.arange(3))).sum(-1)
+    return FastTokenizer.fit(chunks.numpy(), vocab_size=1024).save(folder)
+
+
+def decoded_lengths(head) -> list[int]:
+    """The lengths of the token sequences that `head` decodes from now on (its tokenizer's decode, wrapped)."""
+    lengths, decode = [], head.tokenizer.decode
+
+    def counting(tokens):
+        lengths.extend(len(ids) for ids in tokens)
+        return decode(tokens)
+
+    head.tokenizer.decode = counting
+    return lengths
 
 
 def rtc_latency(policy, inputs: dict, delay: int, repeats: int, device: str) -> tuple[float, float]:
