@@ -1,4 +1,5 @@
-"""Two processes on CPU (gloo): the whole pre-training recipe under stock `accelerate launch`."""
+"""Two processes on CPU (gloo): the whole pre-training recipe under stock `accelerate launch`, with all
+four heads (FAST's vocabulary rows included)."""
 
 from __future__ import annotations
 
@@ -11,10 +12,10 @@ import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
 from factories import make_config
-from factories import BIN, ENV, SHORT_SCHEDULE, TINY_HEAD_FLAGS, train_command
+from factories import BIN, ENV, SHORT_SCHEDULE, TINY_HEAD_FLAGS, fast_tokenizer_for, train_command
 from test_pretraining import write_llava
 
-HEADS = ["--policy.heads=[oft,pi,gr00t]", *TINY_HEAD_FLAGS]
+HEADS = ["--policy.heads=[oft,pi,gr00t,fast]", *TINY_HEAD_FLAGS]
 
 
 def free_port() -> int:
@@ -25,19 +26,20 @@ def free_port() -> int:
 
 @pytest.mark.subprocess
 @pytest.mark.libero
-def test_accelerate_launch_two_processes_with_freezing_captions_and_three_heads(tiny_vlm, libero_demo, tmp_path):
+def test_accelerate_launch_two_processes_with_freezing_captions_and_four_heads(tiny_vlm, libero_demo, tmp_path):
     captions = write_llava(tmp_path)
     out = tmp_path / "ddp"
     cmd = [str(BIN / "accelerate"), "launch", "--multi_gpu", "--num_processes", "2", "--num_machines", "1",
            "--mixed_precision", "no", "--dynamo_backend", "no", "--main_process_port", str(free_port()),
            *train_command(tiny_vlm, libero_demo, out, *SHORT_SCHEDULE, steps=3, image=64), *HEADS,
+           f"--policy.fast_tokenizer_path={fast_tokenizer_for(4, 7)}",
            "--policy.freeze_vision_encoder=true", "--policy.freeze_llm_layers=0.5",
            f"--policy.caption_data={captions}", "--policy.caption_batch_size=2", "--policy.caption_num_workers=1"]
     result = subprocess.run(cmd, env=ENV, capture_output=True, text=True, timeout=600)
     log = result.stdout + result.stderr
     assert result.returncode == 0, log[-5000:]
     assert "smpl:12" in log  # 3 steps x batch 2 x 2 processes
-    assert "loss_caption" in log and "loss_gr00t" in log
+    assert "loss_caption" in log and "loss_gr00t" in log and "loss_fast" in log
     assert (out / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
 
 
