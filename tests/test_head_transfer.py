@@ -65,6 +65,14 @@ def test_a_bad_study_file_is_refused_before_any_training_naming_the_field(tiny_v
         load_study(path)
 
 
+def test_a_study_file_that_is_not_yaml_is_refused_with_its_line_and_the_quoting_rule(tmp_path):
+    path = tmp_path / "study.yaml"
+    path.write_text("output_dir: out\npretrain:\n  flags: [--steps=3, --policy.image_size=[128,128]]\n")
+    with pytest.raises(StudyError, match=r"study file .*study.yaml: expected YAML, found a syntax error \(.*line 3.*\); "
+                                         r"a flag that holds brackets or commas, such as '--policy.image_size=\[128,128\]'"):
+        load_study(path)
+
+
 @pytest.mark.slow
 @pytest.mark.subprocess
 def test_the_command_refuses_a_bad_study_file_before_it_writes_anything(tiny_vlm, tmp_path):

@@ -140,7 +140,12 @@ def load_study(path: str | Path) -> Study:
     path = Path(path)
     if not path.is_file():
         raise StudyError(f"study file: expected a YAML file, found none at {path}")
-    data = yaml.safe_load(path.read_text()) or {}
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as error:
+        raise StudyError(f"study file {path}: expected YAML, found a syntax error ({' '.join(str(error).split())}); "
+                         "a flag that holds brackets or commas, such as '--policy.image_size=[128,128]', needs quotes "
+                         "in a [...] list, or write the list one '- ' item a line") from error
     if not isinstance(data, dict):
         raise StudyError(f"study file {path}: expected a mapping of fields, found {type(data).__name__}")
     pretrain = _require(data, "pretrain", dict, "")
