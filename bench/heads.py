@@ -93,13 +93,17 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         vlm = str(make_tiny_backbone(tmp, size=args.size))
+        # smooth actions, as robots' are: FAST's token count (its cost) depends on it; the other heads' does not
         batch = {c: torch.rand(args.batch_size, 3, 224, 224) for c in CAMS}
-        batch.update(action=torch.randn(args.batch_size, 50, 7), task=["pick up the black bowl"] * args.batch_size,
+        batch.update(action=smooth_chunks(args.batch_size, seed=1), task=["pick up the black bowl"] * args.batch_size,
                      action_is_pad=torch.zeros(args.batch_size, 50, dtype=torch.bool))
         batch["observation.state"] = torch.randn(args.batch_size, 8)
         stats = {k: {"mean": torch.zeros(d), "std": torch.ones(d)} for k, d in (("action", 7), ("observation.state", 8))}
         autocast = torch.autocast(device, dtype=getattr(torch, dtype), enabled=dtype != "float32")
         fast = {"fast_tokenizer_path": str(fit_fast_tokenizer(Path(tmp) / "fast"))} if args.fast else {}
+        if args.fast:  # the batch's actions are normalised with mean 0, std 1: FAST encodes them as they are
+            tokens = FastTokenizer.load(fast["fast_tokenizer_path"]).encode(batch["action"].numpy())
+            print(f"fast: {sum(map(len, tokens)) / len(tokens):.1f} tokens a training chunk (50 x 7 actions)")
         train, infer, rtc = {}, {}, {}
         head_sets = (*HEAD_SETS, *(FAST_HEAD_SETS if args.fast else ()))
         for heads in [*([name] for name in FLOW_HEADS), HEAD_SETS[-1]] if args.only_rtc_compile else head_sets:
@@ -146,13 +150,17 @@ def main() -> None:
             print(f"  {key:16s} {eager:8.4f} -> {fast:8.4f}  x{fast / eager:.3f}")
 
 
-def fit_fast_tokenizer(folder: Path) -> Path:
-    """A FAST tokenizer of (50, 7) chunks fitted on 256 smooth random chunks (low-frequency cosines)."""
-    generator = torch.Generator().manual_seed(0)
+def smooth_chunks(n: int, seed: int) -> torch.Tensor:
+    """(n, 50, 7) smooth random action chunks: per dim a sum of three low-frequency cosines."""
+    generator = torch.Generator().manual_seed(seed)
     steps = torch.linspace(0, torch.pi, 50)[None, :, None, None]
-    amplitude = torch.randn(256, 1, 7, 3, generator=generator) / torch.arange(1, 4)
-    chunks = (amplitude * torch.cos(steps * torch.arange(3))).sum(-1)
-    return FastTokenizer.fit(chunks.numpy(), vocab_size=1024).save(folder)
+    amplitude = torch.randn(n, 1, 7, 3, generator=generator) / torch.arange(1, 4)
+    return (amplitude * torch.cos(steps * torch.arange(3))).sum(-1)
+
+
+def fit_fast_tokenizer(folder: Path) -> Path:
+    """A FAST tokenizer of (50, 7) chunks fitted on 256 smooth random chunks."""
+    return FastTokenizer.fit(smooth_chunks(256, seed=0).numpy(), vocab_size=1024).save(folder)
 
 
 def decoded_lengths(head) -> list[int]:
