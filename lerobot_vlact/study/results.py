@@ -88,7 +88,7 @@ def heatmap(results: dict, path: Path) -> None:
 
     by_key = {(e["row"], e["head"]): e for e in results["entries"]}
     metrics = (["success"] if results["environment"] else []) + ["held_out_l1"]
-    figure, axes = plt.subplots(1, len(metrics), figsize=(4 + 1.5 * len(results["heads"]) * len(metrics),
+    figure, axes = plt.subplots(1, len(metrics), figsize=(2 + (3 + 1.5 * len(results["heads"])) * len(metrics),
                                                            1.5 + 0.6 * len(results["rows"])), squeeze=False)
     for ax, metric in zip(axes[0], metrics):
         grid = np.array([[by_key.get((r, h), {}).get(metric) for h in results["heads"]] for r in results["rows"]],
@@ -97,10 +97,14 @@ def heatmap(results: dict, path: Path) -> None:
         ax.set_xticks(range(len(results["heads"])), results["heads"])
         ax.set_yticks(range(len(results["rows"])), results["rows"])
         ax.set_xlabel("fine-tuning head")
-        ax.set_ylabel("pre-training heads")
+        if ax is axes[0][0]:
+            ax.set_ylabel("pre-training heads")
         ax.set_title("success (%)" if metric == "success" else "held-out L1")
         for (i, j), value in np.ndenumerate(grid):
-            ax.text(j, i, "-" if np.isnan(value) else f"{value:.3g}", ha="center", va="center", color="k")
+            red, green, blue, _ = image.cmap(image.norm(value))
+            dark = not np.isnan(value) and 0.299 * red + 0.587 * green + 0.114 * blue < 0.5
+            ax.text(j, i, "-" if np.isnan(value) else f"{value:.3g}", ha="center", va="center",
+                    color="w" if dark else "k")
         figure.colorbar(image, ax=ax)
     figure.tight_layout()
     figure.savefig(path, dpi=120)
