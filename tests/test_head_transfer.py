@@ -86,6 +86,29 @@ def test_the_command_refuses_a_bad_study_file_before_it_writes_anything(tiny_vlm
     assert not (tmp_path / "study").exists()  # nothing ran, nothing was written
 
 
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_the_benchmark_study_reads_what_its_script_records_and_plans_its_eight_cells(tmp_path, monkeypatch):
+    """configs/studies/bench_libero_task0.yaml, its mixture and bench/head_transfer.sh agree (the
+    benchmark itself takes 2 hours: docs/benchmarks.md)."""
+    script = (REPO / "bench" / "head_transfer.sh").read_text()
+    recorded = {f"outputs/bench_study/{name}" for name in re.findall(r"\$DATA/(\w+)", script)}
+    mixture = yaml.safe_load((REPO / "configs" / "mixtures" / "bench_study.yaml").read_text())
+    study_text = yaml.safe_load((REPO / "configs" / "studies" / "bench_libero_task0.yaml").read_text())
+    assert {source["root"] for source in mixture["sources"]} <= recorded
+    assert study_text["finetune"]["dataset"]["root"] in recorded
+    assert study_text["pretrain"]["dataset"]["root"] == mixture["root"] and study_text["backbone"] in recorded
+    monkeypatch.chdir(tmp_path)  # the study's paths are relative to where it runs
+    for root in [*recorded, mixture["root"]]:
+        (tmp_path / root / "meta").mkdir(parents=True, exist_ok=True)
+        (tmp_path / root / "meta" / "info.json").write_text("{}")
+    cells = {cell.name: cell for cell in plan(load_study(REPO / "configs" / "studies" / "bench_libero_task0.yaml"))}
+    assert sorted(cells) == sorted(["pretrain-oft", "pretrain-oft+pi+gr00t", *(
+        f"{kind}-{row}-oft" for kind in ("finetune", "eval") for row in ("scratch", "oft", "oft+pi+gr00t"))])
+    assert "--steps=3000" in cells["pretrain-oft"].command and "--steps=1000" in cells["finetune-oft-oft"].command
+
+
 def test_shared_pre_training_runs_once_and_every_cell_is_a_stock_command(tiny_vlm, tmp_path):
     data = tmp_path / "data"
     (data / "meta").mkdir(parents=True)
