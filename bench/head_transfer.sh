@@ -2,7 +2,7 @@
 # The head-transfer benchmark (docs/benchmarks.md, "The head-transfer study"): records its data in
 # two simulators, builds the pre-training mixture and runs configs/studies/bench_libero_task0.yaml
 # (no pre-training / OFT / OFT + PI + GR00T x a fresh OFT head on LIBERO-Object task 0), all in WORKDIR.
-# About 2 hours on 2 CPU cores, most of it LIBERO's software rendering. A rerun skips what exists
+# About 80 minutes on 2 CPU cores (34 of them recording, 44 the study). A rerun skips what exists
 # and resumes the study where it stopped.
 #   bash bench/head_transfer.sh [WORKDIR]     # default /tmp/head_transfer
 set -euo pipefail

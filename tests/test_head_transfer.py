@@ -91,7 +91,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 def test_the_benchmark_study_reads_what_its_script_records_and_plans_its_eight_cells(tmp_path, monkeypatch):
     """configs/studies/bench_libero_task0.yaml, its mixture and bench/head_transfer.sh agree (the
-    benchmark itself takes 2 hours: docs/benchmarks.md)."""
+    benchmark itself takes about 80 minutes: docs/benchmarks.md)."""
     script = (REPO / "bench" / "head_transfer.sh").read_text()
     recorded = {f"outputs/bench_study/{name}" for name in re.findall(r"\$DATA/(\w+)", script)}
     mixture = yaml.safe_load((REPO / "configs" / "mixtures" / "bench_study.yaml").read_text())
