@@ -15,9 +15,9 @@ paper's head sizes.
     .venv/bin/python bench/heads.py --fast --no-compile  # and the FAST rows: [fast], all four heads
 
 FAST's tokenizer is fitted on smooth random chunks (a sum of low-frequency cosines per dim). Its
-inference time depends on how many tokens greedy decoding emits before the end token (at most
-chunk x dims + 1): an untrained head rarely stops early, so the figure is near the worst case; the
-tokens decoded per chunk are printed beside it.
+inference time grows with the tokens greedy decoding emits before the end token (at most chunk x
+dims + 1); an untrained head stops wherever its random weights first pick that token, so the
+tokens decoded per chunk are printed beside the latency.
 """
 
 from __future__ import annotations

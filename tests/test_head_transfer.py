@@ -18,6 +18,8 @@ from factories import BIN, ENV, run
 from lerobot_vlact.study.cells import plan
 from lerobot_vlact.study.spec import StudyError, load_study
 
+REPO = Path(__file__).resolve().parents[1]
+
 TINY = ["--steps=2", "--batch_size=2", "--num_workers=0", "--policy.device=cpu", "--policy.dtype=float32",
         "--policy.chunk_size=4", "--policy.n_action_steps=4", "--policy.oft_hidden_dim=64", "--policy.image_size=[32,32]"]
 EVAL = ["--env.type=libero", "--env.task=libero_object", "--env.task_ids=[0]", "--env.observation_height=64",
@@ -84,9 +86,6 @@ def test_the_command_refuses_a_bad_study_file_before_it_writes_anything(tiny_vlm
     assert result.returncode != 0, result.stdout[-2000:]
     assert "vlact-head-transfer: pretrain.head_sets[1]: unknown head 'diffusion'" in result.stderr, result.stderr[-2000:]
     assert not (tmp_path / "study").exists()  # nothing ran, nothing was written
-
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def test_the_benchmark_study_reads_what_its_script_records_and_plans_its_eight_cells(tmp_path, monkeypatch):
