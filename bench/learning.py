@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from learning_metrics import held_out_l1
+from learning_metrics import blind_start_l1, held_out_l1
 from learning_report import write_report
 
 BIN = Path(sys.executable).parent
@@ -71,7 +71,7 @@ def policy_flags(args, backbone: Path) -> dict[str, list[str]]:
         "vlact": ["--policy.type=vlact", f"--policy.vlm_name_or_path={backbone}", "--policy.heads=[oft]",
                   f"--policy.oft_use_state={str(args.state).lower()}",
                   "--policy.dtype=float32", f"--policy.image_size=[{args.policy_size[0]},{args.policy_size[1]}]",
-                  "--policy.oft_hidden_dim=128", "--policy.optimizer_lr=1e-3", "--policy.optimizer_lr_backbone=1e-4",
+                  "--policy.oft_hidden_dim=128", "--policy.optimizer_lr=1e-3", f"--policy.optimizer_lr_backbone={args.backbone_lr}",
                   "--policy.scheduler_warmup_steps=50", f"--policy.scheduler_decay_steps={args.steps}",
                   *(["--policy.action_layout=true", f"--policy.embodiment={ENVIRONMENTS[args.env]['embodiment']}"]
                     if args.layout else [])],
@@ -139,6 +139,8 @@ def main() -> None:
                         help="VLAct predicts in the paper's 20-dim layout (--policy.action_layout=true with the env's "
                              "built-in embodiment) instead of the dataset's native dims with LeRobot's normaliser")
     parser.add_argument("--backbone-size", default="tiny", help="vlact-make-tiny-backbone --size")
+    parser.add_argument("--backbone-lr", type=float, default=1e-4,
+                        help="VLAct's --policy.optimizer_lr_backbone (the heads learn at 1e-3)")
     parser.add_argument("--data", type=Path, help="an existing recording of this env and task (else one is recorded)")
     parser.add_argument("--workdir", type=Path, required=True, help="a new folder for data, runs and results")
     parser.add_argument("--resume", action="store_true",
@@ -162,7 +164,8 @@ def main() -> None:
         record(args, data, logs)
     if not (backbone / "config.json").is_file():
         run([str(BIN / "vlact-make-tiny-backbone"), str(backbone), "--size", args.backbone_size], logs / "backbone.log")
-    results = {"args": {k: str(v) for k, v in vars(args).items()}, "policies": {}}
+    results = {"args": {k: str(v) for k, v in vars(args).items()}, "policies": {},
+               "blind_start_l1": blind_start_l1(data, args.eval_split, args.chunk)}
     for name in args.policies:
         out = args.workdir / name
         timing = out / "train_seconds.txt"  # written once training has finished: a resumed bench reuses the run
@@ -179,10 +182,11 @@ def main() -> None:
                 run([str(BIN / "lerobot-eval"), f"--policy.path={model}", *eval_flags(args),
                      f"--output_dir={checkpoint / 'eval'}"], logs / f"eval_{name}_{checkpoint.name}.log")
             overall = json.loads((checkpoint / "eval" / "eval_info.json").read_text())["overall"]
+            every_frame, episode_start = held_out_l1(model, data, args.eval_split)
             points.append({"step": int(checkpoint.name), "success": overall["pc_success"],
-                           "held_out_l1": held_out_l1(model, data, args.eval_split), "checkpoint": str(model)})
+                           "held_out_l1": every_frame, "held_out_start_l1": episode_start, "checkpoint": str(model)})
             print(f"{name} step {points[-1]['step']}: success {points[-1]['success']}%, "
-                  f"held-out L1 {points[-1]['held_out_l1']:.4f}", flush=True)
+                  f"held-out L1 {every_frame:.4f} (episode start {episode_start:.4f})", flush=True)
         results["policies"][name] = {"train_seconds": float(timing.read_text()), "points": points}
     (args.workdir / "results.json").write_text(json.dumps(results, indent=1))
     write_report(results, args.workdir)
