@@ -71,7 +71,8 @@ def policy_flags(args, backbone: Path) -> dict[str, list[str]]:
         "vlact": ["--policy.type=vlact", f"--policy.vlm_name_or_path={backbone}", "--policy.heads=[oft]",
                   f"--policy.oft_use_state={str(args.state).lower()}",
                   "--policy.dtype=float32", f"--policy.image_size=[{args.policy_size[0]},{args.policy_size[1]}]",
-                  "--policy.oft_hidden_dim=128", "--policy.optimizer_lr=1e-3", f"--policy.optimizer_lr_backbone={args.backbone_lr}",
+                  "--policy.oft_hidden_dim=128", "--policy.optimizer_lr=1e-3",
+                  f"--policy.optimizer_lr_backbone={args.backbone_lr}",
                   "--policy.scheduler_warmup_steps=50", f"--policy.scheduler_decay_steps={args.steps}",
                   *(["--policy.action_layout=true", f"--policy.embodiment={ENVIRONMENTS[args.env]['embodiment']}"]
                     if args.layout else [])],

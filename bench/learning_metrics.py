@@ -65,8 +65,7 @@ def blind_start_l1(data: Path, split: float, chunk: int) -> float:
     starts: dict[bool, list[torch.Tensor]] = {True: [], False: []}
     for episode, first, last in zip(meta.episodes["episode_index"], meta.episodes["dataset_from_index"],
                                     meta.episodes["dataset_to_index"]):
-        actions = frames[first:last]["action"]
-        starts[episode in held_out].append(actions[:chunk])
+        starts[episode in held_out].append(frames[first:min(last, first + chunk)]["action"])
     length = min(len(a) for a in starts[True] + starts[False])
     mean = torch.stack([a[:length] for a in starts[False]]).mean(0)
     return torch.stack([(a[:length] - mean).abs().mean() for a in starts[True]]).mean().item()

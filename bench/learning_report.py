@@ -17,7 +17,8 @@ def write_report(results: dict, workdir: Path) -> None:
              f"held-out split {args['eval_split']}", "",
              f"At episode start a policy blind to the images (the training episodes' mean first chunk) errs by "
              f"{results['blind_start_l1']:.4f}." if "blind_start_l1" in results else "", "",
-             "| policy | step | success % | held-out L1 | at episode start | train wall time |", "|---|---|---|---|---|---|"]
+             "| policy | step | success % | held-out L1 | at episode start | train wall time |",
+             "|---|---|---|---|---|---|"]
     figure, (success_axis, error_axis) = plt.subplots(1, 2, figsize=(10, 4))
     for name, run in results["policies"].items():
         points = run["points"]
