@@ -24,6 +24,10 @@ import lerobot_vlact.policies.vlact  # noqa: F401  (registers --policy.type=vlac
 
 
 def held_out_episodes(meta: LeRobotDatasetMetadata, split: float) -> list[int]:
+    if "tasks" not in meta.episodes.column_names:  # LeRobot's own split reads it too, and fails with a KeyError
+        raise ValueError(f"{meta.root}/meta/episodes: expected a 'tasks' column (LeRobot's --dataset.eval_split "
+                         f"groups episodes by task), found {meta.episodes.column_names[:4]}...; LeRobot 0.6.1's "
+                         "lerobot-edit-dataset convert_image_to_video writes episodes without it")
     by_task: dict[str, list[int]] = {}
     for episode, tasks in enumerate(meta.episodes["tasks"]):
         by_task.setdefault(tasks[0] if tasks else "", []).append(episode)
