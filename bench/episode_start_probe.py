@@ -9,8 +9,11 @@ regression from three stages of a VLAct checkpoint's image path to one recorded 
 - that image's vision tower output tokens, flattened (their order keeps each token's place);
 - the backbone's last hidden states at the action-query positions (what the OFT head reads).
 A stage that predicts far better than the mean carries the object's place; where the error returns
-to the mean's, the place is lost. `--fresh` probes the checkpoint's architecture at its random
-initial weights instead (the backbone at `vlm_name_or_path`).
+to the mean's, the place is lost. Beside each error it prints the stage's spread across episodes
+(`token_spread`): how far the token that differs most between episodes differs, relative to the
+stage's typical token. A ridge regression standardises every feature, so it reads a spread of 1% as well as one
+of 50%; gradient descent on the OFT head does not. `--fresh` probes the checkpoint's architecture
+at its random initial weights instead (the backbone at `vlm_name_or_path`).
 
     .venv/bin/python bench/episode_start_probe.py --policy.path=CKPT --data DATASET_ROOT --dim 7 --step 49
 """
@@ -44,9 +47,17 @@ def ridge_error(features: torch.Tensor, target: torch.Tensor, train: list[int], 
     return (x[test] @ x[train].T @ weights + y[train].mean() - y[test]).abs().mean().item()
 
 
+def token_spread(tokens: torch.Tensor) -> float:
+    """Largest, over token positions t, of |std over episodes of tokens[:, t]|, divided by the stage's
+    mean token size |tokens[e, t]| over episodes and positions (Euclidean norms over the last dim);
+    tokens: (episodes, positions, dim)."""
+    x = tokens.double()
+    return (x.std(0).norm(dim=-1).max() / x.norm(dim=-1).mean()).item()
+
+
 @torch.no_grad()
 def stage_features(policy, pre, frames: list[dict], camera: str) -> dict[str, torch.Tensor]:
-    """(episodes, features) at the three stages, one row per first frame."""
+    """(episodes, positions, dim) at the three stages, one row per first frame (pixels: one position per pixel)."""
     backbone = policy.backbone
     images = torch.stack([frame[camera] for frame in frames]).float()
     small = F.interpolate(images, size=tuple(policy.config.image_size), mode="bilinear", antialias=True,
@@ -57,8 +68,9 @@ def stage_features(policy, pre, frames: list[dict], camera: str) -> dict[str, to
     queries = []
     for first in range(0, len(frames), 8):
         z, _ = policy._encode(pre(default_collate(frames[first:first + 8])))
-        queries.append(z[:, -policy.n_queries:].flatten(1))
-    return {"pixels": small.flatten(1), "vision tower output": tokens.reshape(len(frames), -1),
+        queries.append(z[:, -policy.n_queries:])
+    return {"pixels": small.flatten(2).transpose(1, 2),
+            "vision tower output": tokens.reshape(len(frames), -1, tokens.shape[-1]),
             "query states": torch.cat(queries)}
 
 
@@ -88,9 +100,11 @@ def main() -> None:
     mean_error = (target[train].mean() - target[test]).abs().mean().item()
     print(f"{len(train)} training / {len(test)} held-out episodes; action dim {args.dim} at step {args.step}; "
           f"predicting the training mean errs by {mean_error:.4f}")
-    for stage, features in stage_features(policy, pre, frames, meta.camera_keys[0]).items():
+    for stage, tokens in stage_features(policy, pre, frames, meta.camera_keys[0]).items():
+        features = tokens.flatten(1)
         error = ridge_error(features, target, train, test, args.strength)
-        print(f"{stage:>20}: {error:.4f} ({features.shape[1]} features, {1 - error / mean_error:+.0%} vs the mean)")
+        print(f"{stage:>20}: {error:.4f} ({features.shape[1]} features, {1 - error / mean_error:+.0%} vs the mean; "
+              f"spread across episodes {token_spread(tokens):.2%})")
 
 
 if __name__ == "__main__":
