@@ -60,7 +60,10 @@ def main() -> None:
     config = PreTrainedConfig.from_pretrained(args.policy_path)
     config.optimizer_lr, config.optimizer_lr_backbone = args.lr, args.backbone_lr
     policy_class = get_policy_class(config.type)
-    policy = policy_class.from_pretrained(args.policy_path, config=config) if args.from_checkpoint else policy_class(config)
+    if args.from_checkpoint:
+        policy = policy_class.from_pretrained(args.policy_path, config=config)
+    else:
+        policy = policy_class(config)
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(args.policy_path))
     meta = LeRobotDatasetMetadata(f"local/{args.data.name}", root=args.data)
     dataset = LeRobotDataset(f"local/{args.data.name}", root=args.data,
