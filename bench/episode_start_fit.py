@@ -20,10 +20,8 @@ import time
 from pathlib import Path
 
 import torch
-from learning_metrics import held_out_episodes
+from learning_metrics import episode_starts
 from lerobot.configs.policies import PreTrainedConfig
-from lerobot.datasets.factory import resolve_delta_timestamps
-from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 from torch.utils.data import default_collate
 
@@ -65,12 +63,7 @@ def main() -> None:
     else:
         policy = policy_class(config)
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(args.policy_path))
-    meta = LeRobotDatasetMetadata(f"local/{args.data.name}", root=args.data)
-    dataset = LeRobotDataset(f"local/{args.data.name}", root=args.data,
-                             delta_timestamps=resolve_delta_timestamps(policy.config, meta))
-    starts = [int(index) for index in meta.episodes["dataset_from_index"]]
-    held = held_out_episodes(meta, args.split)
-    train = [e for e in range(len(starts)) if e not in held]
+    dataset, starts, train, held = episode_starts(policy.config, args.data, args.split)
     samples = [dataset[starts[e] + f] for e in train for f in range(args.frames)]
     train_first, held_first = samples[::args.frames], [dataset[starts[e]] for e in held]
     mean_chunk = torch.stack([f["action"] for f in train_first]).mean(0)

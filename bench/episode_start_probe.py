@@ -25,10 +25,8 @@ from pathlib import Path
 
 import torch
 import torch.nn.functional as F
-from learning_metrics import held_out_episodes
+from learning_metrics import episode_starts
 from lerobot.configs.policies import PreTrainedConfig
-from lerobot.datasets.factory import resolve_delta_timestamps
-from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 from torch.utils.data import default_collate
 
@@ -88,19 +86,14 @@ def main() -> None:
     policy_class = get_policy_class(config.type)
     policy = (policy_class(config) if args.fresh else policy_class.from_pretrained(args.policy_path)).eval()
     pre, _ = make_pre_post_processors(policy.config, pretrained_path=str(args.policy_path))
-    meta = LeRobotDatasetMetadata(f"local/{args.data.name}", root=args.data)
-    dataset = LeRobotDataset(f"local/{args.data.name}", root=args.data,
-                             delta_timestamps=resolve_delta_timestamps(policy.config, meta))
-    starts = [int(index) for index in meta.episodes["dataset_from_index"]]
-    test = held_out_episodes(meta, args.split)
-    train = [e for e in range(len(starts)) if e not in test]
+    dataset, starts, train, test = episode_starts(policy.config, args.data, args.split)
     recorded = dataset.hf_dataset.with_format("torch")
     target = torch.stack([recorded[start + args.step]["action"][args.dim] for start in starts])
     frames = [dataset[start] for start in starts]
     mean_error = (target[train].mean() - target[test]).abs().mean().item()
     print(f"{len(train)} training / {len(test)} held-out episodes; action dim {args.dim} at step {args.step}; "
           f"predicting the training mean errs by {mean_error:.4f}")
-    for stage, tokens in stage_features(policy, pre, frames, meta.camera_keys[0]).items():
+    for stage, tokens in stage_features(policy, pre, frames, dataset.meta.camera_keys[0]).items():
         features = tokens.flatten(1)
         error = ridge_error(features, target, train, test, args.strength)
         print(f"{stage:>20}: {error:.4f} ({features.shape[1]} features, {1 - error / mean_error:+.0%} vs the mean; "
