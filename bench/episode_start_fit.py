@@ -4,12 +4,13 @@
 this shows whether gradient descent can use it. It trains the checkpoint's architecture, from its
 random initial weights (or the checkpoint's own with `--from-checkpoint`), on the first `--frames`
 frames of the training episodes alone (a few hundred samples), with AdamW at constant learning
-rates, the policy's own loss and LeRobot's gradient clipping (1.0). Every `--every` steps it prints
-the first-chunk L1 (native units) on the training episodes and on the held-out ones, beside a
-policy blind to the images (the training episodes' mean first chunk). A policy that cannot bring
-the training error below the blind one cannot read the object from the image at all, whatever it
-would generalise; `--backbone-lr 0` trains the heads alone on the backbone's fixed output, and
-`--backbone DIR` puts another random backbone (another size) under the same heads.
+rates, the policy's own loss and its preset's gradient clipping (`optimizer_grad_clip_norm`). Every
+`--every` steps it prints the first-chunk L1 (native units) on the training episodes and on the
+held-out ones, beside a policy blind to the images (the training episodes' mean first chunk). A
+policy that cannot bring the training error below the blind one cannot read the object from the
+image at all, whatever it would generalise; `--backbone-lr 0` trains the heads alone on the
+backbone's fixed output, and `--backbone DIR` puts another random backbone (another size) under the
+same heads.
 
     .venv/bin/python bench/episode_start_fit.py --policy.path=CKPT --data DATASET_ROOT --frames 5 --steps 2000
 """
@@ -86,7 +87,7 @@ def main() -> None:
         loss, _ = policy.forward(pre(default_collate([samples[i] for i in picked])))
         optimizer.zero_grad()
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), config.optimizer_grad_clip_norm)
         optimizer.step()
         if step % args.every == 0 or step == args.steps:
             print(f"step {step}: loss {loss.item():.4f}, first-chunk L1 training "
