@@ -11,9 +11,9 @@ regression from three stages of a VLAct checkpoint's image path to one recorded 
 A stage that predicts far better than the mean carries the object's place; where the error returns
 to the mean's, the place is lost. Beside each error it prints the stage's spread across episodes
 (`token_spread`): how far the token that differs most between episodes differs, relative to the
-stage's typical token. A ridge regression standardises every feature, so it reads a spread of 1% as well as one
-of 50%; gradient descent on the OFT head does not. `--fresh` probes the checkpoint's architecture
-at its random initial weights instead (the backbone at `vlm_name_or_path`).
+stage's typical token. A ridge regression standardises every feature, so it reads a spread of 1% as
+well as one of 50%; gradient descent on the OFT head does not. `--fresh` probes the checkpoint's
+architecture at its random initial weights instead (the backbone at `vlm_name_or_path`).
 
     .venv/bin/python bench/episode_start_probe.py --policy.path=CKPT --data DATASET_ROOT --dim 7 --step 49
 """

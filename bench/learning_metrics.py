@@ -34,7 +34,6 @@ def held_out_episodes(meta: LeRobotDatasetMetadata, split: float) -> list[int]:
     return [e for episodes in by_task.values() for e in episodes[len(episodes) - math.ceil(len(episodes) * split):]]
 
 
-
 def episode_starts(config, data: Path, split: float) -> tuple[LeRobotDataset, list[int], list[int], list[int]]:
     """The dataset at `data` with `config`'s action chunks, each episode's first frame index, and
     its training and held-out episodes (LeRobot's `--dataset.eval_split`)."""
@@ -43,6 +42,8 @@ def episode_starts(config, data: Path, split: float) -> tuple[LeRobotDataset, li
     starts = [int(index) for index in meta.episodes["dataset_from_index"]]
     held = held_out_episodes(meta, split)
     return dataset, starts, [e for e in range(len(starts)) if e not in held], held
+
+
 @torch.no_grad()
 def held_out_l1(checkpoint: Path, data: Path, split: float, batch_size: int = 8) -> tuple[float, float]:
     """(held-out L1 over every frame, over each held-out episode's first frame)."""
