@@ -213,6 +213,17 @@ class QwenVLBackbone(nn.Module):
         positions, _ = self.vlm.model.get_rope_index(input_ids, token_types, grid, attention_mask=mask)
         return positions
 
+    def image_token_index(self, input_ids: Tensor, n_cameras: int, sample_cameras: list[tuple[int, ...]] | None
+                          ) -> Tensor:
+        """(B, n_cameras, T) positions in the row of each camera's T image tokens, on the host; -1 where
+        the sample's prompt lacks that camera. `sample_cameras` as in `forward`."""
+        index = torch.full((input_ids.shape[0], n_cameras, self.n_image_tokens), -1, dtype=torch.long)
+        for row, ids in enumerate(input_ids):
+            cameras = range(n_cameras) if sample_cameras is None else sample_cameras[row]
+            positions = (ids == self.vlm.config.image_token_id).nonzero().view(len(cameras), self.n_image_tokens)
+            index[row, list(cameras)] = positions
+        return index
+
     def run(self, input_ids: Tensor, mask: Tensor, images: Tensor | None, queries: Tensor | None = None,
             position_ids: Tensor | None = None, query_mode: str = "observed", n_appended: int = 0,
             cache: DynamicCache | None = None) -> Tensor:
@@ -240,17 +251,22 @@ class QwenVLBackbone(nn.Module):
     def forward(self, images: list[Tensor], prompts: list[str], n_queries: int, queries: Tensor | None = None,
                 sample_cameras: list[tuple[int, ...]] | None = None,
                 query_mode: str = "observed", appended: list[list[int]] | None = None,
-                continuation: bool = False) -> tuple[Tensor, Tensor] | tuple[Tensor, Tensor, Continuation]:
+                continuation: bool = False, image_index: bool = False,
+                ) -> tuple[Tensor, Tensor] | tuple[Tensor, Tensor, Continuation | Tensor]:
         """queries: (n_queries, D) learned vectors of the query positions, or None (placeholders
         only); query_mode: how they meet the placeholders' states (see `run`).
         sample_cameras: per sample, the indices into `images` of the cameras its prompt holds (a
         mixture of robots with different cameras), or None: every sample holds every camera.
         appended: per sample, token ids after the queries (see `tokenize`): z and the mask are then
-        (B, L + S); `continuation`: also return a `Continuation` of this pass (its KV cache).
+        (B, L + S); `continuation`: also return a `Continuation` of this pass (its KV cache);
+        `image_index` (not with it): also return `image_token_index` on the device.
         Token ids, mask and rotary positions are made on the host and copied once, asynchronously."""
         counts = [len(images)] * len(prompts) if sample_cameras is None else [len(c) for c in sample_cameras]
         input_ids, mask = self.tokenize(prompts, counts, n_queries, appended)
         positions = self.rope_positions(input_ids, mask, sum(counts))
+        if image_index and continuation:
+            raise ValueError("backbone pass: image_index and continuation cannot both be asked for")
+        index = self.image_token_index(input_ids, len(images), sample_cameras) if image_index else None
         n_appended = max((len(t) for t in appended), default=0) if appended else 0
         device = images[0].device
         input_ids, mask, positions = (to_device(t, device) for t in (input_ids, mask, positions))
@@ -264,7 +280,7 @@ class QwenVLBackbone(nn.Module):
         if continuation:
             next_positions = positions.amax(dim=(0, 2)) + 1  # where each row's next text token goes
             return z, mask, Continuation(self.vlm.model, cache, mask, next_positions)
-        return z, mask
+        return (z, mask) if index is None else (z, mask, to_device(index, device))
 
     def caption_loss(self, input_ids: Tensor, mask: Tensor, labels: Tensor, images: Tensor | None) -> Tensor:
         """The VLM's own next-token cross-entropy; `lm_head` runs only at supervised positions."""

@@ -42,6 +42,7 @@ from .configuration_vlact import VLActConfig
 from .freezing import freeze_backbone
 from .heads.base import HeadInputs
 from .held_out import HeldOutMetrics
+from .image_states import image_token_states
 from .heads.checkpointing import enable_head_checkpointing
 from .heads.queries import assign_query_positions, query_embeddings, query_placement
 from .heads.registry import FLOW_HEADS, HEADS
@@ -96,6 +97,7 @@ class VLActPolicy(PreTrainedPolicy):
             if head.emits_tokens:
                 head.first_token_id = extend_vocabulary(self.backbone.vlm, self.heads, name)
         self.query_mode = query_placement(self.heads)
+        self.reads_image_tokens = any(head.reads_image_tokens for head in self.heads.values())
         self.head_init_report: dict[str, dict] = {}
         if config.pretrained_path is None:  # a new policy: every head is fresh (else see _load_as_safetensor)
             self._init_fresh_heads(list(self.heads))
@@ -216,9 +218,21 @@ class VLActPolicy(PreTrainedPolicy):
                            "those names with --rename_map to train on them.", unused, list(self.config.camera_keys))
 
     def _encode(self, batch: dict, appended: list[list[int]] | None = None, continuation: bool = False):
-        """The single backbone pass of a batch: z (B, L, D) and its mask (B, L) (with `appended` token
-        ids: (B, L + S); with `continuation`: also its `Continuation`). Each sample's prompt holds the
-        images of the cameras its frame has (`camera_sets`), chosen on the host."""
+        """One backbone pass: z (B, L, D) and its mask (B, L) (L + S with `appended`; + a `Continuation`)."""
+        return self._backbone_pass(batch, appended, continuation)[0]
+
+    def _encode_inputs(self, batch: dict, inputs: HeadInputs, appended: list[list[int]] | None = None):
+        """(z, z_mask, inputs) of `_encode`, `inputs` given the image-token states when a head reads them."""
+        (z, z_mask, *index), keys = self._backbone_pass(batch, appended, image_index=self.reads_image_tokens)
+        if index:
+            states = image_token_states(z, index[0], keys, self.config.camera_keys)
+            inputs = dataclasses.replace(inputs, image_states=states)
+        return z, z_mask, inputs
+
+    def _backbone_pass(self, batch: dict, appended: list[list[int]] | None = None, continuation: bool = False,
+                       image_index: bool = False) -> tuple[tuple, list[str]]:
+        """The backbone's output (see `QwenVLBackbone.forward`) and the cameras it read. Each sample's
+        prompt holds the images of the cameras its frame has (`camera_sets`), chosen on the host."""
         if PROMPT_KEY not in batch:
             raise KeyError(f"'{PROMPT_KEY}': expected from VLAct's preprocessor, found keys {sorted(batch)}")
         instructions = list(batch[PROMPT_KEY])
@@ -231,8 +245,9 @@ class VLActPolicy(PreTrainedPolicy):
             for image in self._cameras(batch, keys)
         ]
         prompts = [format_prompt(self.layout.names[e], text) for e, text in zip(embodiments, instructions)]
-        return self.backbone(images, prompts, self.n_queries, query_embeddings(self.heads), per_sample,
-                             self.query_mode, appended, continuation)
+        out = self.backbone(images, prompts, self.n_queries, query_embeddings(self.heads), per_sample,
+                            self.query_mode, appended, continuation, image_index)
+        return out, keys
 
     def _head_inputs(self, batch: dict, embodiment_id: Tensor) -> HeadInputs:
         return HeadInputs(state=batch.get(OBS_STATE), embodiment_id=embodiment_id)
@@ -248,9 +263,9 @@ class VLActPolicy(PreTrainedPolicy):
         targets go into `inputs`."""
         emitting = self._emitting_head()
         if emitting is None:
-            return (*self._encode(batch), inputs)
+            return self._encode_inputs(batch, inputs)
         appended = emitting.token_ids(targets)
-        z, z_mask = self._encode(batch, appended)
+        z, z_mask, inputs = self._encode_inputs(batch, inputs, appended)
         prompt_length = z.shape[1] - max(len(row) for row in appended)
         inputs = dataclasses.replace(inputs, token_states=z[:, prompt_length - 1:],
                                      token_targets=emitting.token_targets(appended, z.device))
@@ -344,7 +359,7 @@ class VLActPolicy(PreTrainedPolicy):
                                        inference_delay, execution_horizon, batch_size, self.layout.to_layout)
         inputs = self._head_inputs(batch, self.layout.inference_ids(batch_size, device))
         with self._autocast(device):
-            z, z_mask = (None, None) if head.emits_tokens else self._encode(batch)
+            z, z_mask, inputs = (None, None, inputs) if head.emits_tokens else self._encode_inputs(batch, inputs)
             sample_kwargs = {"guidance": guidance} if guidance is not None else {}
             chunk = self._sample(head, batch, z, z_mask, inputs, noise=noise, **sample_kwargs).float()
         return self.layout.to_native(chunk, batch.get(RAW_STATE_KEY))

@@ -17,13 +17,16 @@ class HeadInputs:
     A token-emitting head (`emits_tokens`) also gets, in training, `token_states` (B, S + 1, D), the
     states from the last prompt position through its S appended tokens, and `token_targets`
     (B, S + 1) what each predicts; at inference `decode`, (B, 1) token ids -> (B, 1, D) states of
-    the backbone continuing its cached pass."""
+    the backbone continuing its cached pass. A head that `reads_image_tokens` also gets
+    `image_states` (B, C, T, D): the last hidden states at each camera's T image tokens, in the
+    order of the policy's cameras (`config.camera_keys`), zero for a camera the sample's prompt lacks."""
 
     state: Tensor | None = None
     embodiment_id: Tensor | None = None
     token_states: Tensor | None = None
     token_targets: Tensor | None = None
     decode: Callable[[Tensor], Tensor] | None = None
+    image_states: Tensor | None = None
 
 
 class ActionHead(nn.Module, ABC):
@@ -45,6 +48,7 @@ class ActionHead(nn.Module, ABC):
     compile_targets: tuple[str, ...] = ()
     is_flow: bool = False  # integrates a velocity field at inference (PI, GR00T): RTC applies
     emits_tokens: bool = False  # owns new vocabulary ids (`token_embeddings`) the backbone predicts (FAST)
+    reads_image_tokens: bool = False  # reads `HeadInputs.image_states` (OFT with `oft_image_readout`)
 
     @classmethod
     def shape_mismatch_hint(cls, key: str, saved: tuple, wanted: tuple) -> str | None:

@@ -10,7 +10,12 @@ are re-initialised with the head. `"injected"` (checkpoints written before the f
 the query states with them instead, so the queries see the observation only from that layer up.
 With `oft_use_state` (off by default: the paper's OFT reads no state) the normalised
 proprioceptive state, projected per embodiment, is added to every query's hidden state before
-the MLP, as OpenVLA-OFT's proprio input does for LIBERO.
+the MLP, as OpenVLA-OFT's proprio input does for LIBERO. With `oft_image_readout` = r > 0 (off by
+default: the paper's OFT reads the queries alone) a readout of the image tokens is added there
+too: each image token's last hidden state is projected to r features, and their concatenation over
+every camera's tokens, position by position, is projected to the backbone width. It reads where in
+the image something is without going through the queries' attention, which a randomly initialised
+backbone spreads evenly over the prompt (docs/benchmarks.md, "ALOHA: an image-token readout").
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from ..pixels import tokens_per_image
 from .base import ActionHead, HeadInputs, init_linear
 from .embodiment_linear import EmbodimentLinear
 from .spec import HeadFields
@@ -39,14 +45,20 @@ class OFTFields(HeadFields):
     learned vectors) or "injected" (the learned vectors replace them). Unset (None) is
     "observed", except when restoring a checkpoint whose config.json predates this field: it was
     trained "injected" and is rebuilt so (`adopt_stored`). A policy records the mode it was built
-    with."""
+    with.
+    oft_image_readout: rank r of the readout of the image tokens added to every query state (0:
+    none, the paper's OFT); it adds D x r + cameras x image tokens x r x D weights."""
 
     oft_hidden_dim: int = 5120
     oft_num_blocks: int = 2
     oft_use_state: bool = False
     oft_query_mode: str | None = None
+    oft_image_readout: int = 0
 
     def check(self) -> None:
+        if self.oft_image_readout < 0:
+            raise ValueError(f"--policy.oft_image_readout: expected a rank >= 0 (0: no readout), found "
+                             f"{self.oft_image_readout}")
         if self.oft_query_mode not in (None, *OFT_QUERY_MODES):
             raise ValueError(f"--policy.oft_query_mode: expected one of {list(OFT_QUERY_MODES)}, "
                              f"found {self.oft_query_mode!r}")
@@ -73,13 +85,14 @@ class ResidualBlock(nn.Module):
 
 
 class OFTHead(ActionHead):
-    """(B, K, D) query states -> (B, K, action_dim) actions, K = chunk_size."""
+    """(B, K, D) query states -> (B, K, action_dim) actions, K = chunk_size; with an image readout
+    of rank r > 0 also (B, C, T, D) image-token states (`HeadInputs.image_states`), C x T = `image_tokens`."""
 
     compile_targets = ("forward",)
 
     def __init__(self, input_dim: int, hidden_dim: int, num_blocks: int, chunk_size: int, action_dim: int,
                  wrap: WrapLoss | None = None, state_dim: int = 0, num_embodiments: int = 1,
-                 query_mode: str = "observed"):
+                 query_mode: str = "observed", image_tokens: int = 0, image_rank: int = 0):
         super().__init__()
         self.n_queries = chunk_size
         self.query_mode = query_mode
@@ -100,6 +113,12 @@ class OFTHead(ActionHead):
         else:
             nn.init.trunc_normal_(self.query_embeddings, std=0.02)
         self.state_in = EmbodimentLinear(num_embodiments, state_dim, input_dim) if state_dim else None
+        self.reads_image_tokens = image_rank > 0
+        if self.reads_image_tokens:
+            self.image_in = nn.Linear(input_dim, image_rank)
+            self.image_out = nn.Linear(image_tokens * image_rank, input_dim)
+            init_linear(self.image_in)
+            init_linear(self.image_out)
 
     def forward(self, z: Tensor, inputs: HeadInputs | None = None) -> Tensor:
         queries = z[:, self.query_positions].float()
@@ -110,6 +129,12 @@ class OFTHead(ActionHead):
             ids = inputs.embodiment_id
             ids = torch.zeros(z.shape[0], dtype=torch.long, device=z.device) if ids is None else ids.long()
             queries = queries + self.state_in(inputs.state.float(), ids)[:, None]
+        if self.reads_image_tokens:
+            if inputs is None or inputs.image_states is None:
+                raise KeyError("OFT head with --policy.oft_image_readout: expected the image-token states "
+                               "(HeadInputs.image_states), found none")
+            features = self.image_in(inputs.image_states.float()).flatten(1)
+            queries = queries + self.image_out(features)[:, None]
         return self.mlp(queries)
 
     def loss(self, z: Tensor, z_mask: Tensor, targets, inputs: HeadInputs) -> Tensor:
@@ -130,9 +155,17 @@ class OFTHead(ActionHead):
         return self(z, inputs)
 
 
+def image_token_count(config) -> int:
+    """Image tokens of every camera of the policy: cameras x the backbone's tokens per image."""
+    vision = config.vlm_config["vision_config"]
+    per_image = tokens_per_image(tuple(config.image_size), vision["patch_size"], vision["spatial_merge_size"])
+    return len(config.camera_keys) * per_image
+
+
 def build_oft(config, z_dim: int, state_dim: int, num_embodiments: int) -> OFTHead:
     if config.oft_query_mode is None:  # unset: the placeholders through every layer, recorded
         config.oft_query_mode = "observed"
+    image_tokens = image_token_count(config) if config.oft_image_readout else 0
     return OFTHead(z_dim, config.oft_hidden_dim, config.oft_num_blocks, config.chunk_size, config.action_dim,
                    wrap_loss_from(config), state_dim if config.oft_use_state else 0, num_embodiments,
-                   config.oft_query_mode)
+                   config.oft_query_mode, image_tokens, config.oft_image_readout)
