@@ -10,7 +10,7 @@ held-out ones, beside a policy blind to the images (the training episodes' mean 
 policy that cannot bring the training error below the blind one cannot read the object from the
 image at all, whatever it would generalise; `--backbone-lr 0` trains the heads alone on the
 backbone's fixed output, and `--backbone DIR` puts another random backbone (another size) under the
-same heads.
+same heads; `--image-readout R` gives the OFT head a readout of the image tokens.
 
     .venv/bin/python bench/episode_start_fit.py --policy.path=CKPT --data DATASET_ROOT --frames 5 --steps 2000
 """
@@ -55,12 +55,16 @@ def main() -> None:
     parser.add_argument("--lr", type=float, default=1e-3, help="the heads' learning rate")
     parser.add_argument("--backbone-lr", type=float, default=1e-3, help="the backbone's (0: heads alone)")
     parser.add_argument("--from-checkpoint", action="store_true", help="start from the checkpoint's weights")
+    parser.add_argument("--image-readout", type=int, default=None,
+                        help="the OFT head's image-token readout rank (--policy.oft_image_readout; default: the checkpoint's)")
     parser.add_argument("--backbone", type=Path, default=None,
                         help="another random backbone to train instead (`vlact-make-tiny-backbone DIR --size mid`)")
     args = parser.parse_args()
     torch.manual_seed(0)
     config = PreTrainedConfig.from_pretrained(args.policy_path)
     config.optimizer_lr, config.optimizer_lr_backbone = args.lr, args.backbone_lr
+    if args.image_readout is not None:
+        config.oft_image_readout = args.image_readout
     if args.backbone is not None:
         if args.from_checkpoint:
             parser.error("--backbone trains another backbone from its own weights; drop --from-checkpoint")

@@ -69,7 +69,7 @@ def train_flags(args, data: Path, out: Path) -> list[str]:
 def policy_flags(args, backbone: Path) -> dict[str, list[str]]:
     return {
         "vlact": ["--policy.type=vlact", f"--policy.vlm_name_or_path={backbone}", "--policy.heads=[oft]",
-                  f"--policy.oft_use_state={str(args.state).lower()}",
+                  f"--policy.oft_use_state={str(args.state).lower()}", f"--policy.oft_image_readout={args.image_readout}",
                   "--policy.dtype=float32", f"--policy.image_size=[{args.policy_size[0]},{args.policy_size[1]}]",
                   "--policy.oft_hidden_dim=128", "--policy.optimizer_lr=1e-3",
                   f"--policy.optimizer_lr_backbone={args.backbone_lr}",
@@ -136,6 +136,9 @@ def main() -> None:
     parser.add_argument("--policies", nargs="+", default=["vlact", "act"], choices=["vlact", "act"])
     parser.add_argument("--state", action=argparse.BooleanOptionalAction, default=True,
                         help="VLAct's OFT head reads observation.state (--policy.oft_use_state), as ACT does")
+    parser.add_argument("--image-readout", type=int, default=0,
+                        help="VLAct's OFT head also reads the image tokens through a readout of this rank "
+                             "(--policy.oft_image_readout; 0: the paper's OFT)")
     parser.add_argument("--layout", action="store_true",
                         help="VLAct predicts in the paper's 20-dim layout (--policy.action_layout=true with the env's "
                              "built-in embodiment) instead of the dataset's native dims with LeRobot's normaliser")
