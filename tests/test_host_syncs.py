@@ -88,14 +88,11 @@ def test_predict_action_chunk_has_no_host_sync_after_the_backbone(tiny_vlm, layo
     assert 1 <= steps <= bound and len(ours) == steps, ours  # one read per decoded token
 
 
-@pytest.mark.parametrize("mixture_cameras", [None, [list(CAMERAS), [CAMERAS[0]]]], ids=["all-cameras", "per-embodiment"])
-def test_a_training_step_reads_the_host_once_for_logging(tiny_vlm, mixture_cameras):
-    """Two embodiments, three heads, captions off: VLAct's own code asks the device for one read
-    per step (the logged per-head losses); what transformers' Qwen3-VL reads is reported. With
-    per-embodiment cameras (the second robot has one), which images a prompt holds is host work."""
+def two_robot_policy_and_batch(tiny_vlm, **overrides):
+    """A training-mode policy of a two-robot mixture (the 20-dim layout) and a preprocessed batch
+    with one sample of each robot; the preprocessor runs on the host, before the device step."""
     torch.manual_seed(0)
-    config = make_config(tiny_vlm, heads=list(HEAD_NAMES), mixture_embodiments=TABLE[:2], dataset_fps=20.0,
-                         mixture_cameras=mixture_cameras, **TINY_HEADS)
+    config = make_config(tiny_vlm, mixture_embodiments=TABLE[:2], dataset_fps=20.0, **overrides)
     config.output_features["action"] = type(config.output_features["action"])(config.output_features["action"].type, (20,))
     policy = VLActPolicy(config).train()
     stats = {**make_stats(), "action": {"mean": torch.zeros(20), "std": torch.ones(20)}}
@@ -104,7 +101,16 @@ def test_a_training_step_reads_the_host_once_for_logging(tiny_vlm, mixture_camer
     raw["action"] = torch.randn(2, 4, 20)
     raw["observation.vlact_embodiment"] = torch.tensor([[0.0], [1.0]])
     raw["observation.vlact_sample_weight"] = torch.ones(2, 1)
-    batch = pre(raw)  # the preprocessor runs on the host, before the device step
+    return policy, pre(raw)
+
+
+@pytest.mark.parametrize("mixture_cameras", [None, [list(CAMERAS), [CAMERAS[0]]]], ids=["all-cameras", "per-embodiment"])
+def test_a_training_step_reads_the_host_once_for_logging(tiny_vlm, mixture_cameras):
+    """Two embodiments, three heads, captions off: VLAct's own code asks the device for one read
+    per step (the logged per-head losses); what transformers' Qwen3-VL reads is reported. With
+    per-embodiment cameras (the second robot has one), which images a prompt holds is host work."""
+    policy, batch = two_robot_policy_and_batch(tiny_vlm, heads=list(HEAD_NAMES), mixture_cameras=mixture_cameras,
+                                               **TINY_HEADS)
     policy.forward(batch)[0].backward()  # warm-up
     with HostSyncs() as syncs:
         loss, info = policy.forward(batch)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import pytest
 import torch
 from factories import CAMERAS, make_batch, make_config, make_stats
+from test_host_syncs import two_robot_policy_and_batch
 
 from lerobot_vlact import VLActConfig, VLActPolicy, make_vlact_pre_post_processors
 from lerobot_vlact.policies.vlact.config_errors import VLActConfigError
@@ -68,22 +69,9 @@ def test_image_token_states_put_each_camera_in_its_slot_and_zero_an_absent_one()
 def test_a_robot_without_a_camera_reads_zeros_in_its_slot_with_no_extra_host_sync(tiny_vlm):
     """A two-robot mixture whose second robot has one camera: its prompt holds one image and its
     second slot is zero; gathering the tokens adds no host read to a training step."""
-    from test_host_syncs import TABLE
-
-    torch.manual_seed(0)
-    config = make_config(tiny_vlm, heads=["oft"], oft_image_readout=RANK, mixture_embodiments=TABLE[:2],
-                         dataset_fps=20.0, mixture_cameras=[list(CAMERAS), [CAMERAS[0]]])
-    action = config.output_features["action"]
-    config.output_features["action"] = type(action)(action.type, (20,))  # the mixture's layout
-    policy = VLActPolicy(config).train()
-    stats = {**make_stats(), "action": {"mean": torch.zeros(20), "std": torch.ones(20)}}
-    pre, _ = make_vlact_pre_post_processors(config, stats)
-    raw = make_batch()
-    raw["action"] = torch.randn(2, 4, 20)
-    raw["observation.vlact_embodiment"] = torch.tensor([[0.0], [1.0]])
-    raw["observation.vlact_sample_weight"] = torch.ones(2, 1)
-    batch = pre(raw)
-    targets = policy.layout.targets(batch, config.chunk_size)
+    policy, batch = two_robot_policy_and_batch(tiny_vlm, heads=["oft"], oft_image_readout=RANK,
+                                               mixture_cameras=[list(CAMERAS), [CAMERAS[0]]])
+    targets = policy.layout.targets(batch, policy.config.chunk_size)
     with torch.no_grad():
         _, _, inputs = policy._encode_inputs(batch, policy._head_inputs(batch, targets.embodiment_id))
     assert inputs.image_states[0].abs().amin(-1).gt(0).all()  # robot 0: both cameras' tokens
