@@ -100,3 +100,20 @@ def test_a_readout_policy_comes_back_from_its_checkpoint_with_the_same_chunks(ti
 def test_a_negative_rank_is_refused_naming_the_flag(tiny_vlm):
     with pytest.raises(VLActConfigError, match=r"--policy.oft_image_readout: expected a rank >= 0 .*found -2"):
         VLActConfig(vlm_name_or_path=tiny_vlm, oft_image_readout=-2)
+
+
+def test_a_readout_added_to_a_checkpoints_head_asks_for_fresh_heads_and_gets_them(tiny_vlm, tmp_path):
+    plain = VLActPolicy(make_config(tiny_vlm, heads=["oft"]))
+    with torch.no_grad():
+        plain.backbone.vlm.model.language_model.norm.weight.add_(0.5)  # trained: not the backbone folder's
+    plain.save_pretrained(tmp_path / "plain")
+    config = VLActConfig.from_pretrained(tmp_path / "plain")
+    config.oft_image_readout = RANK
+    with pytest.raises(RuntimeError, match=r"missing 4 keys \['heads.oft.image_in.bias'.*--policy.reset_heads=true"):
+        VLActPolicy.from_pretrained(tmp_path / "plain", config=config)
+    config.reset_heads = True
+    policy = VLActPolicy.from_pretrained(tmp_path / "plain", config=config)
+    assert policy.heads["oft"].reads_image_tokens
+    backbone = dict(policy.backbone.named_parameters())
+    for name, weight in plain.backbone.named_parameters():  # the backbone comes from the checkpoint
+        torch.testing.assert_close(backbone[name], weight, rtol=0, atol=0)

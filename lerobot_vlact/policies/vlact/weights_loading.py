@@ -90,9 +90,12 @@ def load_policy_weights(model: nn.Module, model_file: str, device: str, reset_he
     initialised = sorted(k for k in state if reset_heads and k.startswith(HEADS_PREFIX))
     missing = sorted(k for k in state if k not in covered and k not in initialised)
     if missing or unexpected:
+        in_heads = all(k.startswith(HEADS_PREFIX) for k in missing + unexpected)
+        hint = (" (a head built otherwise than the checkpoint's, e.g. another --policy.oft_image_readout: pass "
+                "--policy.reset_heads=true for fresh heads)") if in_heads else ""
         raise RuntimeError(
             f"{model_file}: checkpoint does not match the policy; missing {len(missing)} keys "
-            f"{missing[:10]}, unexpected {len(unexpected)} keys {unexpected[:10]}"
+            f"{missing[:10]}, unexpected {len(unexpected)} keys {unexpected[:10]}{hint}"
         )
     model.load_state_dict(tensors, strict=False)
     report = {"loaded": sorted(tensors), "dropped": dropped, "initialised": initialised}
