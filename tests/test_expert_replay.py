@@ -47,8 +47,9 @@ class Oracle:
 
 def prompts_read(policy) -> list[str]:
     """The instructions the policy's backbone pass reads, collected as the rollout runs."""
-    seen, encode = [], policy._encode
-    policy._encode = lambda batch: seen.extend(batch[PROMPT_KEY]) or encode(batch)
+    seen, backbone_pass = [], policy._backbone_pass
+    policy._backbone_pass = lambda batch, *args, **kwargs: seen.extend(batch[PROMPT_KEY]) or backbone_pass(
+        batch, *args, **kwargs)
     return seen
 
 
