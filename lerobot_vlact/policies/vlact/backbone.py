@@ -261,11 +261,11 @@ class QwenVLBackbone(nn.Module):
         (B, L + S); `continuation`: also return a `Continuation` of this pass (its KV cache);
         `image_index` (not with it): also return `image_token_index` on the device.
         Token ids, mask and rotary positions are made on the host and copied once, asynchronously."""
+        if image_index and continuation:
+            raise ValueError("backbone pass: image_index and continuation cannot both be asked for")
         counts = [len(images)] * len(prompts) if sample_cameras is None else [len(c) for c in sample_cameras]
         input_ids, mask = self.tokenize(prompts, counts, n_queries, appended)
         positions = self.rope_positions(input_ids, mask, sum(counts))
-        if image_index and continuation:
-            raise ValueError("backbone pass: image_index and continuation cannot both be asked for")
         index = self.image_token_index(input_ids, len(images), sample_cameras) if image_index else None
         n_appended = max((len(t) for t in appended), default=0) if appended else 0
         device = images[0].device
