@@ -26,6 +26,7 @@ from pathlib import Path
 
 from learning_metrics import blind_start_l1, held_out_l1
 from learning_report import write_report
+from lerobot_vlact.success_rate import eval_rate_text
 
 BIN = Path(sys.executable).parent
 ENVIRONMENTS = {  # what the recorder writes and what lerobot-eval must be given to feed the same back
@@ -189,7 +190,7 @@ def main() -> None:
             every_frame, episode_start = held_out_l1(model, data, args.eval_split)
             points.append({"step": int(checkpoint.name), "success": overall["pc_success"],
                            "held_out_l1": every_frame, "held_out_start_l1": episode_start, "checkpoint": str(model)})
-            print(f"{name} step {points[-1]['step']}: success {points[-1]['success']}%, "
+            print(f"{name} step {points[-1]['step']}: success {eval_rate_text(overall)}, "
                   f"held-out L1 {every_frame:.4f} (episode start {episode_start:.4f})", flush=True)
         results["policies"][name] = {"train_seconds": float(timing.read_text()), "points": points}
     (args.workdir / "results.json").write_text(json.dumps(results, indent=1))

@@ -20,6 +20,8 @@ import sys
 import time
 from pathlib import Path
 
+from lerobot_vlact.success_rate import eval_rate_text
+
 REPO = Path(__file__).resolve().parents[1]
 HEADINGS = {"recipe": "## The recipe, step by step", "study": "## The head-transfer study"}
 HEADING = HEADINGS["recipe"]
@@ -139,8 +141,7 @@ def summary(workdir: Path, logs: list[Path]) -> list[str]:
         evaluation = workdir / f"outputs/demo/{folder}/eval_info.json"
         if evaluation.is_file():
             overall = json.loads(evaluation.read_text())["overall"]
-            lines.append(f"eval      {simulator} success {overall.get('pc_success')}% over {overall.get('n_episodes')} "
-                         f"episodes ({evaluation.resolve()})")
+            lines.append(f"eval      {simulator} success {eval_rate_text(overall)} ({evaluation.resolve()})")
     return lines
 
 

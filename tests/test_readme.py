@@ -94,8 +94,8 @@ def test_demo_runs_every_recipe_command_and_prints_a_summary(demo):
     assert libero["frames_kept"] >= 0.9 * libero["frames"]  # the recording's own actions pass the rules
     summary = output.split("== summary")[1]
     assert "local/libero_demo:" in summary and "local/aloha_demo:" in summary
-    assert re.search(r"^eval +LIBERO success [0-9.]+% over 1 episodes", summary, re.M)
-    assert re.search(r"^eval +ALOHA success [0-9.]+% over 1 episodes", summary, re.M)
+    assert re.search(r"^eval +LIBERO success [01] / 1 \((0|100)%; 95% interval \d+-\d+%\)", summary, re.M)
+    assert re.search(r"^eval +ALOHA success [01] / 1 \((0|100)%; 95% interval \d+-\d+%\)", summary, re.M)
 
 
 @pytest.mark.subprocess
