@@ -47,8 +47,8 @@ def features_mismatch(lerobot_features: dict[str, dict], policy) -> str | None:
 
 
 def observation_mismatch(raw: dict[str, Any], lerobot_features: dict[str, dict], policy) -> str | None:
-    """One raw robot observation (motor values by name, camera images (H, W, 3) by name, 'task')
-    against the client's declared features and the policy's inputs."""
+    """One raw robot observation (motor values by name, camera images (H, W, 3) by name, 'task': the
+    instruction VLAct's prompt needs) against the client's declared features and the policy's inputs."""
     problem = features_mismatch(lerobot_features, policy)
     if problem is not None:
         return problem
@@ -62,6 +62,10 @@ def observation_mismatch(raw: dict[str, Any], lerobot_features: dict[str, dict],
     if shaped:
         return (f"'{OBS_STATE}' value '{shaped[0]}': expected one number, "
                 f"found shape {tuple(np.shape(raw[shaped[0]]))}")
+    task = raw.get("task")
+    if not isinstance(task, str) or not task.strip():
+        return (f"'task': expected a non-empty instruction in the observation (robot_client --task=...), "
+                f"found {task!r}")
     images = {key: np.shape(value) for key, value in raw.items() if np.ndim(value) >= 2}
     for key in sorted(k for k in lerobot_features if k.startswith(OBS_IMAGES)):
         name = key.removeprefix(f"{OBS_IMAGES}.")
