@@ -312,7 +312,7 @@ def table(rows: list[Row], model: ByteModel, gpus: tuple[int, ...]) -> tuple[str
 def provenance() -> dict:
     """Machine, command and commit of this run (for the JSON record)."""
     def git(*args):
-        return subprocess.run(["git", "-C", str(REPO), *args], capture_output=True, text=True).stdout.strip()
+        return subprocess.run(["git", "-C", str(REPO), *args], capture_output=True, text=True).stdout.rstrip("\n")
 
     machine = {"host": platform.node(), "platform": platform.platform(), "python": platform.python_version(),
                "torch": torch.__version__, "cpus": os.cpu_count()}
