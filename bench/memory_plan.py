@@ -31,8 +31,9 @@ exp_avg_sq in it:
   largest units are printed. The root unit (every parameter outside the wrapped layer classes)
   runs around all the others: it stays gathered for the whole forward, and again for the whole
   backward.
-Activations, the AdamW step's temporaries (torch's foreach AdamW makes one sqrt(exp_avg_sq) copy,
-4 B per trainable parameter, per GPU's share) and the CUDA context come on top.
+Activations, the AdamW step's temporary (torch's foreach AdamW, the default on CUDA, makes one
+sqrt(exp_avg_sq) copy of each parameter group in turn: the largest group's is printed) and the CUDA
+context come on top.
 
 `BYTE_MODELS["bf16-master"]` is the alternative some trainers use (not this recipe): bf16 weights,
 gradients and DDP buckets with an fp32 master copy for the trainable parameters.
@@ -275,6 +276,12 @@ def fsdp_units(policy, config_path: Path = FSDP_CONFIG) -> dict[str, int]:
     return {**{f"largest {name}": count for name, count in largest.items()}, "root unit (all the rest)": root}
 
 
+def largest_optimizer_group(policy) -> int:
+    """Parameters of the largest of `get_optim_params`' groups: torch's foreach AdamW steps one group at a
+    time and makes one sqrt(exp_avg_sq) copy of it, in the parameters' dtype."""
+    return max(sum(p.numel() for p in group["params"]) for group in policy.get_optim_params())
+
+
 def backbone_counts(policy) -> dict[str, int]:
     """The backbone's parameters as the published checkpoint counts them (lm_head tied, once)."""
     vlm = policy.backbone.vlm
@@ -353,13 +360,17 @@ def main() -> None:
         f"{n} GPUs {totals[f'fsdp_{n}_padding'] / 2**20:.2f} MiB" for n in gpus))
     print("FSDP units all-gathered in bf16 while they run (2 B per parameter): " + ", ".join(
         f"{name} {count / 1e6:.1f}M = {gib(2 * count)} GiB" for name, count in units.items()))
+    group = largest_optimizer_group(policy)
+    step = group * model.optimizer / 2  # one moment's bytes
+    print(f"AdamW step temporary, sqrt(exp_avg_sq) of the largest parameter group ({group / 1e6:.1f}M): "
+          f"DDP {gib(step)} GiB, " + ", ".join(f"FSDP-{n} {gib(step / n)} GiB" for n in gpus))
     if args.json:
         RESULTS.parent.mkdir(parents=True, exist_ok=True)
         record = {**provenance(), "recipe": config.recipe, "byte_model": {"name": args.bytes, **vars(model)},
                   "rows": [{"module": r.label, "params": r.params, "trainable": r.trainable,
                             **row_bytes(r, model, gpus)} for r in rows],
                   "totals_bytes": totals, "backbone_params": backbone, "published_params": PUBLISHED_PARAMS,
-                  "fsdp_units_params": units}
+                  "fsdp_units_params": units, "largest_optimizer_group_params": group}
         RESULTS.write_text(json.dumps(record, indent=2) + "\n")
         print(f"wrote {RESULTS.relative_to(REPO)}")
 
