@@ -11,6 +11,7 @@ from types import SimpleNamespace
 import pytest
 import torch
 from factories import grant_hub_access, make_batch
+from test_pretraining import write_llava
 import huggingface_hub
 from huggingface_hub import HfApi
 from huggingface_hub.errors import EntryNotFoundError
@@ -67,6 +68,7 @@ def test_push_to_hub_round_trip(tiny_vlm, libero_demo, tmp_path, monkeypatch):
         "--policy.image_size=[64,64]", "--policy.heads=[oft,pi]", "--policy.pi_width=32", "--policy.pi_depth=2",
         "--policy.pi_heads=4", "--policy.pi_mlp_dim=64", "--policy.pi_kv_heads=2", "--policy.inference_head=pi",
         "--policy.push_to_hub=true", "--policy.repo_id=someone/vlact-libero-tiny",
+        f"--policy.caption_data={write_llava(tmp_path)}", "--policy.caption_batch_size=2", "--policy.caption_num_workers=0",
         "--dataset.repo_id=local/libero_demo", f"--dataset.root={libero_demo}", f"--output_dir={out}",
         "--steps=2", "--batch_size=2", "--num_workers=0", "--save_freq=2", "--wandb.enable=false",
     ], monkeypatch)
@@ -76,9 +78,23 @@ def test_push_to_hub_round_trip(tiny_vlm, libero_demo, tmp_path, monkeypatch):
             "policy_preprocessor.json", "policy_postprocessor.json", "backbone_files/tokenizer.json",
             "backbone_files/tokenizer_config.json", "backbone_files/preprocessor_config.json"} <= set(names)
     assert all(n.endswith((".safetensors", ".json", ".yaml", ".md")) for n in names)
+    # Nothing local is uploaded: no path of this machine in any text file, the caption stream's position included.
+    assert "caption_stream.json" in names
+    for name in names:
+        if not name.endswith(".safetensors"):
+            text = (pushed / name).read_text()
+            for local in (str(tmp_path), str(tiny_vlm), str(libero_demo), str(Path.cwd())):
+                assert local not in text, (name, local)
+    train_config = json.loads((pushed / "train_config.json").read_text())
+    assert train_config["dataset"]["root"] == "<local>/libero_demo" and train_config["output_dir"] == "<local>/run"
+    assert json.loads((pushed / "config.json").read_text())["trained_with"]["caption_data"] == "<local>/captions.json"
+    assert json.loads((pushed / "caption_stream.json").read_text())["source"] == "captions.json"
+    # The run's own configs keep their paths: the local checkpoint resumes from them.
+    local_train_config = out / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+    assert json.loads(local_train_config.read_text())["dataset"]["root"] == str(libero_demo)
 
     card = (pushed / "README.md").read_text()
-    for fact in (f"`{tiny_vlm}`", "heads: oft, pi; acting head: `pi`", "policy ready for the `panda` embodiment",
+    for fact in (f"`<local>/{Path(tiny_vlm).name}`", "heads: oft, pi; acting head: `pi`", "continued pre-training backbone",
                  "steps 2, batch size 2", "local/libero_demo"):
         assert fact in card, fact
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from functools import partial
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -163,6 +164,12 @@ def _split(block_sizes: np.ndarray, at_least: int) -> np.ndarray:
     return np.concatenate([np.diff(np.linspace(0, n, min(parts, n) + 1).round().astype(np.int64)) for n in block_sizes])
 
 
+def source_fingerprint(path: Path) -> tuple[str, int]:
+    """A caption source's file or folder name and its bytes on disk (a folder's files summed)."""
+    files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
+    return path.name, sum(f.stat().st_size for f in files)
+
+
 class CaptionStream:
     """Endless batches on `device`; its position (`samples_drawn`) saves and restores with `state_dict`."""
 
@@ -176,7 +183,8 @@ class CaptionStream:
             dataset, batch_size=batch_size, sampler=self.sampler, num_workers=num_workers,
             collate_fn=partial(collate, pad_id=pad_id), pin_memory=device.type == "cuda",
         )
-        self.source_path, self.size, self.seed, self.world_size = str(source.path), len(dataset), seed, world_size
+        self.source_name, self.source_bytes = source_fingerprint(Path(source.path))
+        self.size, self.seed, self.world_size = len(dataset), seed, world_size
         self.device = device
         self.samples_drawn, self.last_samples = 0, []
         self._iterator = None
@@ -191,8 +199,9 @@ class CaptionStream:
         return {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
 
     def identity(self) -> dict:
-        """What a saved position belongs to: the source, its size and the run seed."""
-        return {"source": self.source_path, "size": self.size, "seed": self.seed}
+        """What a saved position belongs to: the source (its name and bytes on disk, never its local path, so a
+        pushed checkpoint carries none), its size in samples and the run seed."""
+        return {"source": self.source_name, "source_bytes": self.source_bytes, "size": self.size, "seed": self.seed}
 
     def state_dict(self) -> dict:
         return {**self.identity(), "world_size": self.world_size, "samples_drawn": self.samples_drawn,

@@ -47,7 +47,7 @@ from .heads.checkpointing import enable_head_checkpointing
 from .heads.queries import assign_query_positions, query_embeddings, query_placement
 from .heads.registry import FLOW_HEADS, HEADS
 from .hub_access import check_push_access
-from .model_card import vlact_model_card
+from .hub_publishing import HubPublishing
 from .peft_targets import default_peft_targets
 from .rtc import prefix_guidance, rtc_processor_for
 from .recipes import recipe_lines
@@ -61,7 +61,7 @@ logger = logging.getLogger(__name__)
 T = TypeVar("T", bound="VLActPolicy")
 
 
-class VLActPolicy(PreTrainedPolicy):
+class VLActPolicy(HubPublishing, PreTrainedPolicy):
     config_class = VLActConfig
     name = "vlact"
 
@@ -162,17 +162,6 @@ class VLActPolicy(PreTrainedPolicy):
         for head in self.heads.values():
             head.save_files(save_directory)
         save_caption_state(self._caption_stream, save_directory)
-
-    def generate_model_card(self, dataset_repo_id, model_type, license, tags, cfg=None, dataset_meta=None):
-        """VLAct's own card (backbone, heads, embodiments, slots and weights, recipe, a LoRA adapter's
-        settings); see `model_card`."""
-        return vlact_model_card(self.config, self.layout, cfg, dataset_repo_id, self._adapter_config())
-
-    def _adapter_config(self):
-        """PEFT's config of the active adapter once `wrap_with_peft` injected one (PEFT sets
-        `peft_config` on the wrapped model), else None."""
-        adapters = getattr(self, "peft_config", None) or {}
-        return adapters.get("default") or next(iter(adapters.values()), None)
 
     # ---- training ------------------------------------------------------------------------
     def get_optim_params(self) -> list[dict]:
