@@ -1,6 +1,7 @@
 """The memory plan of the paper's configuration (bench/memory_plan.py): the plugin's own 4B policy built
 on the meta device, its size against the architecture's published one, and the plan's byte arithmetic."""
 
+import re
 import sys
 from pathlib import Path
 
@@ -87,6 +88,26 @@ def test_the_byte_model_is_what_autograd_and_lerobots_adamw_allocate(tiny_vlm):
     assert sum(p.grad.nbytes for p in trainable) == 4 * sum(p.numel() for p in trainable)
     moments = [t for state in optimizer.state.values() for key, t in state.items() if key != "step"]
     assert sum(t.nbytes for t in moments) == 8 * sum(p.numel() for p in trainable)
+
+
+def test_ddp_keeps_a_bucket_of_4_bytes_per_trainable_parameter_beside_the_gradients(tiny_vlm, tmp_path):
+    """DDP as lerobot-train wraps the policy (accelerate's DistributedDataParallelKwargs with LeRobot's
+    find_unused_parameters=True): one process over gloo."""
+    import torch.distributed as dist
+    from accelerate.utils import DistributedDataParallelKwargs
+
+    policy, _, _ = make_policy(tiny_vlm, heads=["oft", "pi", "gr00t"], freeze_vision_encoder=True,
+                               freeze_llm_layers=0.5, **TINY_HEADS)
+    dist.init_process_group("gloo", store=dist.FileStore(str(tmp_path / "store"), 1), rank=0, world_size=1)
+    try:
+        kwargs = DistributedDataParallelKwargs(find_unused_parameters=True).to_kwargs()
+        logged = torch.nn.parallel.DistributedDataParallel(policy, **kwargs)._get_ddp_logging_data()
+    finally:
+        dist.destroy_process_group()
+    trainable = sum(p.numel() for p in policy.parameters() if p.requires_grad)
+    assert logged["gradient_as_bucket_view"] == 0  # the buckets are not the gradients' storage
+    assert sum(map(int, re.findall(r"\d+", str(logged["bucket_sizes"])))) == 4 * trainable
+    assert memory_plan.BYTE_MODELS["recipe"].ddp_bucket == 4
 
 
 def test_a_config_file_without_a_vlact_policy_is_refused(tmp_path):
