@@ -57,8 +57,10 @@ def test_the_card_of_a_two_robot_mixture_names_the_prompts_and_the_weights(tiny_
                                          {"name": "local/agilex", "embodiment": "agilex", "weight": 1.0}]
     assert "| local/libero | franka_libero | 2 |" in card.text and "| local/agilex | agilex | 1 |" in card.text
     assert PreTrainedConfig.from_pretrained(pushed).mixture_sources == config["mixture_sources"]  # reloads
-    # A local backbone is said in the text, never given as `base_model` (the Hub reads that as a repo id).
-    assert card.data.base_model is None and f"backbone: local folder `{tiny_vlm}` (not on the Hub)" in card.text
+    # A local backbone is said in the text, by its folder's name only, never given as `base_model` (the Hub reads
+    # that as a repo id).
+    assert card.data.base_model is None
+    assert f"backbone: local folder `<local>/{Path(tiny_vlm).name}` (not on the Hub)" in card.text
 
 
 def test_the_card_of_a_lora_run_is_ours_with_the_adapter(tiny_vlm, tmp_path, monkeypatch):
