@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Creates .venv/ in the repository root (Python 3.12) with the plugin, LeRobot 0.6.1, LIBERO and
-# the test tools, then makes LIBERO usable offline. Safe to re-run: an existing .venv is reused.
+# the test tools at the versions of constraints.txt, then makes LIBERO usable offline. Safe to
+# re-run: an existing .venv is reused.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -21,6 +22,7 @@ if [ ! -x .venv/bin/python ]; then
   echo "setup: creating .venv with $py"
   $py -m venv .venv
 fi
-.venv/bin/python -m pip install --quiet -e ".[test]"
+# The locked set (constraints.txt, written by scripts/lock_dependencies.py) within pyproject.toml's ranges.
+.venv/bin/python -m pip install --quiet -c constraints.txt -e ".[test]"
 .venv/bin/vlact-setup-libero --quiet
 echo "setup: .venv ready ($(.venv/bin/python --version), lerobot $(.venv/bin/python -c 'import lerobot; print(lerobot.__version__)'))"
