@@ -113,7 +113,7 @@ def free_port() -> int:
 
 def provenance() -> dict:
     def git(*args):
-        return subprocess.run(["git", "-C", str(REPO), *args], capture_output=True, text=True).stdout.strip()
+        return subprocess.run(["git", "-C", str(REPO), *args], capture_output=True, text=True).stdout.rstrip("\n")
 
     return {"machine": {"host": platform.node(), "platform": platform.platform(), "processor": platform.processor(),
                         "cpus": os.cpu_count(), "torch_threads": torch.get_num_threads(), "python": platform.python_version(),

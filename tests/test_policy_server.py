@@ -11,16 +11,19 @@ from __future__ import annotations
 import socket
 import subprocess
 import sys
+import threading
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
+import grpc
 import pytest
 import torch
 from factories import CAMERAS, CHUNK, ENV, STATE_DIM, TINY_HEADS, make_policy
 from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.robots import Robot, RobotConfig
 
-grpc = pytest.importorskip("grpc")  # LeRobot's `async` extra
-
-from lerobot_vlact.serving.recorded_client import (  # noqa: E402
+from lerobot_vlact.serving.recorded_client import (
     RecordedClient,
     policy_batch,
     raw_observation,
@@ -78,15 +81,16 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture
-def server(tmp_path):
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
     """`python -m lerobot_vlact.serving.policy_server` (what vlact-policy-server runs) on a free localhost
-    port, in `tmp_path` (LeRobot's server logs to ./logs); its address. Stopped at the end."""
+    port, in a folder of its own (LeRobot's server logs to ./logs); (address, process). Stopped at the end."""
+    folder = tmp_path_factory.mktemp("server")
     port = free_port()
-    log = (tmp_path / "server.log").open("w")
+    log = (folder / "server.log").open("w")
     process = subprocess.Popen([sys.executable, "-m", "lerobot_vlact.serving.policy_server", "--host=127.0.0.1",
                                 f"--port={port}", f"--fps={FPS}", "--inference_latency=0", "--obs_queue_timeout=5"],
-                               cwd=tmp_path, env=ENV, stdout=log, stderr=subprocess.STDOUT)
+                               cwd=folder, env=ENV, stdout=log, stderr=subprocess.STDOUT)
     try:
         yield f"127.0.0.1:{port}", process
     finally:
@@ -223,3 +227,133 @@ def test_a_flow_head_chunk_is_the_policys_under_the_same_seed_cut_to_actions_per
         assert_chunk(actions, observation, expected[:2])
     finally:
         client.close()
+
+
+@RobotConfig.register_subclass("vlact_test_replay")
+@dataclass
+class ReplayRobotConfig(RobotConfig):
+    """A robot that replays a recorded LeRobot dataset (`root`), without the camera `drop_camera`."""
+
+    root: str = ""
+    drop_camera: str | None = None
+
+
+class ReplayRobot(Robot):
+    """Each `get_observation` is the next recorded frame (state by motor name, (H, W, 3) uint8 cameras);
+    `send_action` keeps what it is sent. LeRobot's `make_robot_from_config` finds it beside its config."""
+
+    config_class = ReplayRobotConfig
+    name = "vlact_test_replay"
+
+    def __init__(self, config: ReplayRobotConfig):
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        super().__init__(config)
+        self.dataset = LeRobotDataset("local/libero_demo", root=config.root)
+        features = robot_features(self.dataset.meta.features)
+        self.features = {k: v for k, v in features.items() if k != f"observation.images.{config.drop_camera}"}
+        self.frame, self.sent, self.connected = 0, [], False
+
+    @property
+    def observation_features(self) -> dict:
+        cameras = {k.removeprefix("observation.images."): tuple(v["shape"]) for k, v in self.features.items()
+                   if k.startswith("observation.images.")}
+        return {**{name: float for name in self.features["observation.state"]["names"]}, **cameras}
+
+    @property
+    def action_features(self) -> dict:
+        return {name: float for name in self.dataset.meta.features["action"]["names"]}
+
+    @property
+    def is_connected(self) -> bool:
+        return self.connected
+
+    def connect(self, calibrate: bool = True) -> None:
+        self.connected = True
+
+    @property
+    def is_calibrated(self) -> bool:
+        return True
+
+    def calibrate(self) -> None:
+        pass
+
+    def configure(self) -> None:
+        pass
+
+    def get_observation(self) -> dict:
+        frame = self.dataset[self.frame % len(self.dataset)]
+        self.frame += 1
+        raw = raw_observation(frame, self.features, "")
+        del raw["task"]  # the client adds its --task
+        return raw
+
+    def send_action(self, action: dict) -> dict:
+        self.sent.append(action)
+        return action
+
+    def disconnect(self) -> None:
+        self.connected = False
+
+
+def stock_client(address: str, checkpoint: Path, root: Path, folder: Path, drop_camera: str | None = None):
+    """LeRobot's RobotClient as `robot_client` builds it, on a ReplayRobot; latest_only aggregation,
+    so each executed action is one the server sent."""
+    from lerobot.async_inference.configs import RobotClientConfig
+    from lerobot.async_inference.robot_client import RobotClient
+
+    robot = ReplayRobotConfig(root=str(root), drop_camera=drop_camera, calibration_dir=folder / "calibration")
+    return RobotClient(RobotClientConfig(
+        policy_type="vlact", pretrained_name_or_path=str(checkpoint), robot=robot, actions_per_chunk=CHUNK,
+        task="pick up the alphabet soup and place it in the basket", server_address=address, fps=FPS,
+        chunk_size_threshold=0.5, aggregate_fn_name="latest_only"))
+
+
+@pytest.mark.subprocess
+@pytest.mark.libero
+def test_the_stock_robot_client_runs_a_flow_head_policy_and_stops_at_refused_features(
+        tiny_vlm, libero_demo, server, tmp_path, monkeypatch):
+    """LeRobot's own RobotClient (its action-receiving thread and control loop, queue threshold,
+    aggregation) on a robot replaying the recorded frames, served a PI-head checkpoint: every chunk holds
+    chunk_size actions from its observation's timestep on, and every executed action is one of them.
+    A robot without a camera the policy reads stops at start-up with the server's message."""
+    monkeypatch.chdir(tmp_path)  # LeRobot's client logs to ./logs
+    address, process = server
+    checkpoint = save_checkpoint(tiny_vlm, tmp_path / "checkpoint", 64, heads=["pi"], **TINY_HEADS)
+    client = stock_client(address, checkpoint, libero_demo, tmp_path)
+    received = []
+    aggregate = client._aggregate_action_queues
+
+    def keep(actions, aggregate_fn=None):  # what the receiving thread gets, before it queues it
+        received.append(actions)
+        aggregate(actions, aggregate_fn)
+
+    client._aggregate_action_queues = keep
+    assert client.start()
+    threads = [threading.Thread(target=client.receive_actions, daemon=True),
+               threading.Thread(target=client.control_loop, kwargs={"task": client.config.task}, daemon=True)]
+    for thread in threads:
+        thread.start()
+    deadline = time.monotonic() + 120
+    while len(client.robot.sent) < 3 * CHUNK and time.monotonic() < deadline:
+        time.sleep(0.1)
+    client.shutdown_event.set()
+    for thread in threads:
+        thread.join(timeout=30)
+    robot = client.robot
+    client.stop()
+
+    assert len(robot.sent) >= 3 * CHUNK and len(received) >= 3
+    for chunk in received:
+        steps = [a.get_timestep() for a in chunk]
+        assert steps == list(range(steps[0], steps[0] + CHUNK))
+    served = [a.get_action() for chunk in received for a in chunk]
+    names = list(robot.action_features)
+    for action in robot.sent:
+        executed = torch.tensor([action[name] for name in names])
+        assert any(torch.equal(executed, candidate.float()) for candidate in served), executed
+
+    refused_client = stock_client(address, checkpoint, libero_demo, tmp_path, drop_camera="image2")
+    assert not refused_client.start()  # the stock client logs the server's INVALID_ARGUMENT and stops
+    refused_client.stop()
+    assert process.poll() is None
