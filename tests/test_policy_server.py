@@ -147,6 +147,14 @@ def test_the_server_returns_the_policys_chunks_on_recorded_libero_frames_and_sur
     assert process.poll() is None  # still serving
 
 
+def test_a_bad_server_flag_gets_lerobots_own_message(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # LeRobot's server logs to ./logs from the moment it is imported
+    from lerobot_vlact.serving.policy_server import main
+
+    with pytest.raises(SystemExit, match=r"^vlact-policy-server: Port must be between 1 and 65535, got 0$"):
+        main(["--port=0"])
+
+
 @pytest.fixture
 def in_process_server(tmp_path, monkeypatch):
     """VLActPolicyServer on a gRPC server in this process (127.0.0.1, a port the OS picks), `vlact`

@@ -107,7 +107,10 @@ def allow_vlact() -> None:
 def main(argv: list[str] | None = None) -> None:
     """`vlact-policy-server --host=127.0.0.1 --port=8080 [--fps --inference_latency --obs_queue_timeout]`
     (LeRobot's `PolicyServerConfig`); serves until interrupted."""
-    config = draccus.parse(PolicyServerConfig, args=argv)
+    try:
+        config = draccus.parse(PolicyServerConfig, args=argv)
+    except draccus.utils.ParsingError as error:  # LeRobot's check (e.g. the port's range) is its cause
+        raise SystemExit(f"vlact-policy-server: {error.__cause__ or error}") from error
     allow_vlact()
     policy_server = VLActPolicyServer(config)
     server = grpc.server(futures.ThreadPoolExecutor(max_workers=4))
