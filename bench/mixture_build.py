@@ -23,8 +23,19 @@ With `--codecs h264,h264:ultrafast,libsvtav1` it runs only the codec sweep inste
 `__getitem__` (LeRobot's video decoder, 3 cameras) over --decode-samples random frames in a fresh
 process, after 5 warm-up reads.
 
+With `--sizes 2400,7200` it runs only the start-up / steady-rate split instead: a source of each
+size (frames, in episodes of --steps) recorded as above, built with the first --codecs entry
+(default h264:ultrafast), `--sweep-workers` workers and the builder's default shard size (or
+`--sweep-shard-episodes`), --repeats times, alternating with the builder of `--before` (a checkout
+of this repository, e.g. `git worktree add /tmp/mix_before HEAD`) when given. Each run is a fresh
+process timed end to end; the line through the two sizes' mean times gives the start-up (its
+intercept at 0 frames) and the steady rate (1 / its slope, frames/s), and the bytes ratio is the
+mixture's folder against the source's.
+
     .venv/bin/python bench/mixture_build.py
     .venv/bin/python bench/mixture_build.py --codecs libsvtav1,h264,h264:ultrafast --episodes 4 --steps 150
+    .venv/bin/python bench/mixture_build.py --sizes 2400,7200 --codecs h264:ultrafast --sweep-workers 2 \
+        --before /tmp/mix_before --repeats 2
 """
 
 from __future__ import annotations
@@ -125,11 +136,11 @@ def folder_bytes(root: Path) -> int:
 
 
 def mixture_yaml(path: Path, source: Path, root: Path, old: bool = False, video_codec: str | None = None,
-                 video_preset: str | None = None, shard_episodes: int = 1) -> Path:
+                 video_preset: str | None = None, shard_episodes: int | None = 1) -> Path:
     data = {"repo_id": "local/bench_mixture", "root": str(root), "image_size": [224, 224], "chunk_size": 50,
             "cameras": TARGETS, "sources": [{"root": str(source), "embodiment": "franka",
                                               "cameras": dict(zip(CAMERAS, TARGETS))}]}
-    if not old:
+    if not old and shard_episodes is not None:  # None: the builder's default
         data["shard_episodes"] = shard_episodes
     if video_codec:
         data["video_codec"] = video_codec
@@ -206,6 +217,61 @@ def codec_sweep(out: Path, source: Path, frames: int, codecs: list[str], samples
     return results
 
 
+BUILD = "import sys; from lerobot_vlact.data.mixture.cli import main; main(sys.argv[1:])"
+
+
+def size_split(out: Path, sizes: list[int], steps: int, codec: str, workers: int, shard_episodes: int | None,
+               repeats: int, before: Path | None) -> dict:
+    """Start-up and steady rate of the builder (and of `before`'s), from end-to-end runs at two sizes (see the
+    module); the runs alternate builder, size and repeat so that a change in the machine's load hits both."""
+    name, _, preset = codec.partition(":")
+    sources = {n: record_source(out / f"droid_{n // steps}x{steps}", n // steps, steps, (180, 320)) for n in sizes}
+    builders = {"after": REPO, **({"before": before.absolute()} if before else {})}
+    runs: dict = {b: {n: [] for n in sizes} for b in builders}
+    for repeat in range(repeats):
+        for n in sizes:
+            for builder, code in builders.items():
+                root = out / f"mix_split_{builder}_{n}"
+                shutil.rmtree(root, ignore_errors=True)
+                spec = mixture_yaml(out / f"split_{n}.yaml", sources[n], root, video_codec=name, video_preset=preset,
+                                    shard_episodes=shard_episodes)
+                run = timed_run([sys.executable, "-c", BUILD, str(spec), "--workers", str(workers)],
+                                env={**os.environ, "PYTHONPATH": str(code)}, cwd=code)  # cwd: that checkout's package
+                phases = {k: float(v) for k, v in re.findall(r"(plan|shards|finish) ([\d.]+)",
+                                                              run["output"].split("seconds: ")[-1])}
+                runs[builder][n].append({"seconds": run["seconds"], "cpu_s": run["cpu_s"], "phases_s": phases,
+                                         "bytes_ratio": folder_bytes(root) / folder_bytes(sources[n])})
+                print(f"{builder} {n} frames, run {repeat + 1}: {run['seconds']:.1f} s, phases {phases}", flush=True)
+    results = {}
+    small, large = sizes
+    for builder, by_size in runs.items():
+        mean = {n: float(np.mean([r["seconds"] for r in by_size[n]])) for n in sizes}
+        slope = (mean[large] - mean[small]) / (large - small)
+        results[builder] = {
+            "steady_frames_per_s": 1 / slope, "startup_s": mean[small] - small * slope,
+            "cpu_ms_per_frame_marginal": 1e3 * (np.mean([r["cpu_s"] for r in by_size[large]])
+                                               - np.mean([r["cpu_s"] for r in by_size[small]])) / (large - small),
+            **{f"{n}": {"seconds_mean": mean[n], "frames_per_s": n / mean[n], "runs": by_size[n]} for n in sizes}}
+    if before:
+        results["after_over_before"] = {k: results["after"][k] / results["before"][k]
+                                        for k in ("steady_frames_per_s", "startup_s")}
+    return results
+
+
+def print_split(results: dict, sizes: list[int]) -> None:
+    print("| builder | " + " | ".join(f"{n:,} frames: s (frames/s)" for n in sizes)
+          + " | start-up (s) | steady frames/s | marginal CPU ms / frame | bytes / source |")
+    print("|---" * (len(sizes) + 5) + "|")
+    for builder in ("before", "after"):
+        if builder not in results:
+            continue
+        r = results[builder]
+        cells = [f"{r[str(n)]['seconds_mean']:.1f} ({r[str(n)]['frames_per_s']:.1f})" for n in sizes]
+        ratio = max(x["bytes_ratio"] for n in sizes for x in r[str(n)]["runs"])
+        print(f"| {builder} | " + " | ".join(cells) + f" | {r['startup_s']:.1f} | {r['steady_frames_per_s']:.1f} | "
+              f"{r['cpu_ms_per_frame_marginal']:.2f} | {ratio:.2f}x |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("/tmp/vlact_mixture_bench"))
@@ -217,16 +283,31 @@ def main() -> None:
     parser.add_argument("--codecs", help="comma-separated video_codec[:video_preset] values: run only the codec sweep")
     parser.add_argument("--decode-samples", type=int, default=200, help="codec sweep: frames read per mixture")
     parser.add_argument("--sweep-workers", type=int, default=1, help="codec sweep: vlact-build-mixture --workers")
-    parser.add_argument("--sweep-shard-episodes", type=int, default=1,
-                        help="codec sweep: the mixture file's shard_episodes (the builder's default is 64)")
+    parser.add_argument("--sweep-shard-episodes", type=int,
+                        help="the mixture file's shard_episodes (codec sweep: default 1; --sizes: the builder's, 64)")
+    parser.add_argument("--sizes", help="two frame counts, e.g. 2400,7200: run only the start-up / steady-rate split")
+    parser.add_argument("--repeats", type=int, default=1, help="--sizes: runs per builder and size")
+    parser.add_argument("--before", type=Path, help="--sizes: a checkout whose builder runs alongside, alternating")
     args = parser.parse_args()
     out = args.out.absolute()
     out.mkdir(parents=True, exist_ok=True)
+    if args.sizes:
+        sizes = [int(n) for n in args.sizes.split(",")]
+        if len(sizes) != 2 or any(n % args.steps for n in sizes):
+            raise SystemExit(f"--sizes: expected two frame counts that are multiples of --steps {args.steps}, "
+                             f"found {args.sizes!r}")
+        load_start = os.getloadavg()
+        results = size_split(out, sizes, args.steps, (args.codecs or "h264:ultrafast").split(",")[0],
+                             args.sweep_workers, args.sweep_shard_episodes, args.repeats, args.before)
+        results["load_average"] = {"start": load_start, "end": os.getloadavg()}
+        print(json.dumps(results, indent=2))
+        print_split(results, sizes)
+        return
     if args.codecs:
         load_start = os.getloadavg()
         source = record_source(out / f"droid_{args.episodes}x{args.steps}", args.episodes, args.steps, (180, 320))
         results = codec_sweep(out, source, args.episodes * args.steps, args.codecs.split(","), args.decode_samples,
-                              args.sweep_workers, args.sweep_shard_episodes)
+                              args.sweep_workers, args.sweep_shard_episodes or 1)
         results["load_average"] = {"start": load_start, "end": os.getloadavg()}
         print(json.dumps(results, indent=2))
         return

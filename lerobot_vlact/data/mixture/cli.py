@@ -34,6 +34,7 @@ is refused before any work (its shards would mix two codecs' worth of encoding t
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import os
@@ -180,3 +181,6 @@ def main(argv: list[str] | None = None) -> None:
     else:
         print(f"embodiments: {[e['name'] for e in info['embodiments']]}")
         print("seconds: " + ", ".join(f"{phase} {s:.1f}" for phase, s in info["seconds"].items()))
+    # the interpreter's exit would otherwise collect every object of LeRobot's imports (torch, transformers):
+    # 2-5 s here; frozen, the exit skips them
+    gc.freeze()

@@ -2,7 +2,9 @@
 
 - `video_frames`: one seek to the episode's first frame, then decoding forward: frame k is the
   decoded frame within half a frame period of `from_timestamp + timestamps[k]` (what LeRobot's
-  reader returns for that frame), resized by FFmpeg's scaler (bilinear) to the mixture's size.
+  reader returns for that frame), resized by FFmpeg's scaler (bilinear) to the mixture's size:
+  as RGB, or with `pix_fmt` as an `av.VideoFrame` in the encoder's pixel format (one scaler pass
+  from the decoder's YUV to the encoder's, no RGB in between).
 - `image_frames`: the PNG/JPEG bytes of an image column, decoded in order and resized the same way.
 - `copy_stream`: the episode's packets remuxed into a new file, retimed to the mixture's fps;
   returns False (nothing written) when the episode is not a self-contained run of one packet per
@@ -27,16 +29,18 @@ class FrameError(ValueError):
     """A camera's frames cannot be read as the metadata describes them."""
 
 
-def resize(frame: av.VideoFrame, size: tuple[int, int]) -> np.ndarray:
-    """(H, W, 3) uint8 RGB of `frame` at `size` = (height, width)."""
+def resize(frame: av.VideoFrame, size: tuple[int, int], pix_fmt: str | None = None) -> np.ndarray | av.VideoFrame:
+    """`frame` at `size` = (height, width): (H, W, 3) uint8 RGB, or with `pix_fmt` a frame in that format."""
     height, width = size
+    if pix_fmt is not None:
+        return frame.reformat(width=width, height=height, format=pix_fmt, interpolation=RESIZE)
     if (frame.height, frame.width) == (height, width):
         return frame.to_ndarray(format="rgb24")
     return frame.to_ndarray(format="rgb24", width=width, height=height, interpolation=RESIZE)
 
 
 def video_frames(path: Path, from_timestamp: float, timestamps: np.ndarray, fps: float,
-                 size: tuple[int, int]) -> Iterator[np.ndarray]:
+                 size: tuple[int, int], pix_fmt: str | None = None) -> Iterator[np.ndarray | av.VideoFrame]:
     """The episode's frames (see the module), one decoded frame in memory at a time."""
     half = 0.5 / fps
     queries = from_timestamp + np.asarray(timestamps, dtype=np.float64)
@@ -55,7 +59,7 @@ def video_frames(path: Path, from_timestamp: float, timestamps: np.ndarray, fps:
                     continue
                 if t >= queries[k] + half:
                     break  # a frame is missing: reported below
-                yield resize(frame, size)
+                yield resize(frame, size, pix_fmt)
                 k += 1
                 if k == len(queries):
                     return

@@ -7,8 +7,9 @@ half-written shard is never used.
 
 Per episode: its parquet rows are read once (pyarrow, only that episode's row group); the action
 is cleaned and put in the layout, the state padded, the embodiment id, weight and camera-present flag filled, all as
-whole-episode numpy arrays; each camera is decoded sequentially and encoded with LeRobot's recording
-settings and the plan's `video_codec` and `video_preset`, or its stream copied (`mixture_frames`), and a mixture camera the source lacks is encoded
+whole-episode numpy arrays; each camera is decoded sequentially, scaled into the encoder's pixel format
+and encoded with LeRobot's recording settings and the plan's `video_codec` and `video_preset`, the
+cameras in parallel threads, or its stream copied (`mixture_frames`), and a mixture camera the source lacks is encoded
 from a constant placeholder frame (`format`); LeRobot's writer saves the episode (`mixture_encoder`).
 """
 
@@ -204,15 +205,12 @@ def _write_episode(plan: dict, source: _Source, dataset, episode: dict, folder: 
                 yield from image_frames(table.column(key).to_pylist(), size)
             else:
                 yield from video_frames(source.video_file(key, index), source.rows[index][f"videos/{key}/from_timestamp"],
-                                        timestamps, source.meta.fps, size)
+                                        timestamps, source.meta.fps, size, videos.encoder.pix_fmt)
         except FrameError as error:
             raise FrameError(f"{where}: camera '{key}': {error}") from None
 
-    videos.start([c["target"] for c in encoded], episode["length"], dataset.root)
     try:
-        for step in zip(*(frames(c) for c in encoded)):
-            for camera, image in zip(encoded, step):
-                videos.feed(camera["target"], image)
+        videos.encode({c["target"]: frames(c) for c in encoded}, episode["length"], dataset.root)
     except BaseException:
         videos.cancel_episode()
         raise
