@@ -3,7 +3,8 @@ built from LeRobot's own client pieces (gRPC stubs, TimedObservation, send_bytes
 
 The chunks it returns equal the policy's own chunk on the same inputs through the same processors, timed
 as LeRobot's server times them; a malformed observation gets INVALID_ARGUMENT naming the key, and the
-next observation is served.
+next observation is served. LeRobot's stock RobotClient, on a robot replaying recorded frames, runs
+through it too.
 """
 
 from __future__ import annotations
