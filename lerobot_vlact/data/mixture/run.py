@@ -22,16 +22,25 @@ from .shard import WriteShard
 from .spec import SlurmSpec
 
 
+def start_forkserver() -> None:
+    """Start the forkserver that datatrove's local pool forks its workers from, importing the shard writer and
+    LeRobot's writer there once: every worker starts with them imported instead of importing them itself
+    (seconds each)."""
+    import multiprocess
+    from multiprocess import forkserver
+
+    multiprocess.get_context("forkserver").set_forkserver_preload([WriteShard.__module__, f"{__package__}.encoder"])
+    forkserver.ensure_running()
+
+
 def make_executors(folder: Path, shards: int, workers: int, slurm: SlurmSpec | None, job_name: str):
     """(shard executor, finish executor); the finish depends on the shards (running it first runs or submits them)."""
     logs = Path(folder) / "logs"
     if slurm is None:
-        import multiprocess
         from datatrove.executor import LocalPipelineExecutor
 
-        # datatrove's pool forks its workers from a forkserver: importing the shard writer there once
-        # spares every worker its own start-up (seconds of imports each)
-        multiprocess.get_context("forkserver").set_forkserver_preload([WriteShard.__module__])
+        if min(workers, shards) > 1:  # else datatrove runs the shards in this process
+            start_forkserver()
         shard_run = LocalPipelineExecutor([WriteShard(str(folder))], tasks=shards, workers=min(workers, shards),
                                           logging_dir=str(logs / "shards"))
         return shard_run, LocalPipelineExecutor([FinishMixture(str(folder))], tasks=1, workers=1,
