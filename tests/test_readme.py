@@ -203,3 +203,52 @@ def test_the_readme_head_transfer_study_runs_on_the_demo_data_and_writes_its_mat
     table = (out / "results.md").read_text()
     assert "| pre-training heads | oft | pi |" in table and "## success rate (%)" in table and "| oft+pi+gr00t |" in table
     assert (out / "heatmap.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def serving_commands() -> list[list[str]]:
+    """The two commands of "## Serving a trained policy", as the shell splits them: the server's, the client's."""
+    section = README.split("## Serving a trained policy")[1].split("\n## ")[0]
+    inline = [shlex.split(c) for c in re.findall(r"`([^`]+)`", section.replace("\n", " "))]
+    server = [c for c in inline if c[0] == "vlact-policy-server" and len(c) > 1]  # the command, not its name
+    client = [c for c in inline if c[:3] == ["python", "-m", "lerobot.async_inference.robot_client"]]
+    assert len(server) == 1 and len(client) == 1, (server, client)
+    return [server[0], client[0]]
+
+
+@pytest.mark.slow
+@pytest.mark.subprocess
+def test_the_readme_serving_commands_run_as_written(tmp_path):
+    import socket
+    import time
+
+    server, client = serving_commands()
+    port = int(next(a for a in server if a.startswith("--port=")).split("=")[1])
+    assert f"--server_address=127.0.0.1:{port}" in client and "--policy_type=vlact" in client
+    bin_dir = Path(sys.executable).parent
+    process = subprocess.Popen([str(bin_dir / server[0]), *server[1:]], env=ENV, cwd=tmp_path,
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while True:  # the server listens on the README's port
+            assert process.poll() is None, process.stdout.read()[-4000:]
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                break
+            except OSError:
+                assert time.monotonic() < deadline, "vlact-policy-server did not listen within 120 s"
+                time.sleep(0.5)
+        # The stock client parses every flag (vlact included) and stops only where it builds the SO-101 arm,
+        # which this machine has neither the arm nor its motor SDK for.
+        result = subprocess.run([sys.executable, *client[1:]], env=ENV, cwd=tmp_path, capture_output=True, text=True,
+                                timeout=300)
+        output = result.stdout + result.stderr
+        assert result.returncode != 0
+        assert "Couldn't instantiate" not in output and "error: unrecognized" not in output, output[-4000:]
+        assert "so_follower.py" in output and ("feetech" in output or "/dev/ttyACM0" in output), output[-4000:]
+        assert process.poll() is None  # still serving
+    finally:
+        process.terminate()
+        try:
+            process.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            process.kill()
