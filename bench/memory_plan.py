@@ -260,10 +260,11 @@ def row_bytes(row: Row, model: ByteModel, gpus: tuple[int, ...]) -> dict:
 
 def fsdp_units(policy, config_path: Path = FSDP_CONFIG) -> dict[str, int]:
     """Parameters of FSDP's units under `config_path`'s wrap classes: the largest unit of each class
-    and the root (every parameter outside them), each tensor once."""
+    and the root (every parameter outside them), each tensor once. A nested unit's parameters are its own, not its
+    ancestor's (FSDP wraps bottom-up; reversed pre-order visits every module after its descendants)."""
     classes = yaml.safe_load(config_path.read_text())["fsdp_config"]["fsdp_transformer_layer_cls_to_wrap"].split(",")
     seen, largest = set(), {}
-    for module in policy.modules():
+    for module in reversed(list(policy.modules())):
         name = type(module).__name__
         if name in classes:
             params = [p for p in module.parameters() if id(p) not in seen]
