@@ -23,7 +23,7 @@ def locked() -> dict[str, str]:
     return {canonicalize_name(name): version for name, version in pins}
 
 
-LOCKED_EXTRAS = ("libero", "aloha", "test")  # what `.[test]` installs; `bench` (diffusers) is not locked
+LOCKED_EXTRAS = ("libero", "aloha", "bench", "test")  # what `.[test]` installs
 
 
 def declared() -> list[Requirement]:

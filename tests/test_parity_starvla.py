@@ -27,7 +27,7 @@ Differences by design, which the tests control for:
 - their GR00T head is another network (an action encoder concatenating a sinusoidal time code,
   learned future tokens, diffusers' DiT, a ReLU MLP decoder): no weight map exists, so only the
   loss path of their `FlowmatchingActionHead.forward` is compared, its network replaced by the
-  same velocity prediction; it needs diffusers (absent here), so it is skipped with the reason;
+  same velocity prediction; it needs diffusers (a test dependency; skipped with the reason where it does not import);
 - R noise draws: both repeat the batch R times; the tests use ours (2; their default is 4).
 """
 
