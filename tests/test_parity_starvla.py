@@ -153,19 +153,19 @@ def test_oft_loss_is_the_authors_l1_with_the_wrap_blend_on_joints(tiny_vlm, monk
             assert our_loss(policy, pre, target, pad) == pytest.approx(expected, rel=1e-5), wrap
 
 
-def flow_draws(target, draws: int):
-    """(noise, t, noisy actions, velocity) of `draws` noise draws whose one-step clean estimate
-    x_t + (1 - t) v misses the target by (draw + 1) x 0.1 (franka) or x 0.2 (agilex), agilex's
-    joint 3 at 179 deg: the velocity error is that miss / (1 - t)."""
-    assert 2 * draws == len(FLOW_T)
+def flow_draws(target, draws: int, times: torch.Tensor = FLOW_T):
+    """(noise, t, noisy actions, velocity) of `draws` noise draws at flow `times` (rows draw-major)
+    whose one-step clean estimate x_t + (1 - t) v misses the target by (draw + 1) x 0.1 (franka)
+    or x 0.2 (agilex), agilex's joint 3 at 179 deg: the velocity error is that miss / (1 - t)."""
+    assert 2 * draws == len(times)
     target = target.nan_to_num(0.0)
     clean = torch.cat([target + (d + 1) * torch.tensor([0.1, 0.2])[:, None, None] for d in range(draws)])
     clean[1::2, :, 3] = 179 * DEG
     actions = target.repeat(draws, 1, 1)
     noise = torch.randn(actions.shape, generator=torch.Generator().manual_seed(1))
-    t = FLOW_T[:, None, None]
+    t = times[:, None, None]
     x_t = (1 - t) * noise + t * actions
-    return noise, FLOW_T.clone(), x_t, (clean - x_t) / (1 - t)
+    return noise, times.clone(), x_t, (clean - x_t) / (1 - t)
 
 
 def fix_draws(monkeypatch, head, noise, t, velocity) -> None:
@@ -208,6 +208,40 @@ def test_flow_loss_is_the_authors_flow_matching_loss_with_endpoint_wrap(tiny_vlm
         with monkeypatch.context() as patch:
             fix_draws(patch, policy.heads[head_name], noise, t, velocity)
             assert our_loss(policy, pre, target, pad) == pytest.approx(expected, rel=1e-5), wrap
+
+
+WRAP_MIN_T = 0.2  # the authors' `min_t` in flow_matching_loss_with_endpoint_wrap (flow_matching_loss.py, line 196)
+
+
+@pytest.mark.parametrize("agilex_t", [(0.1999, 0.2), (0.19, 0.21), (0.21, 0.29), (0.29, 0.31), (0.1, 0.15)],
+                         ids=lambda times: "-".join(map(str, times)))
+def test_the_endpoint_wrap_threshold_on_flow_time_is_the_authors(tiny_vlm, monkeypatch, loss_module, framework,
+                                                                  agilex_t):
+    """agilex's two draws at flow times on either side of 0.2 and 0.3 (franka's rows, which have no
+    joints, at 0.7 and 0.6): the wrap term counts exactly the rows with t >= 0.2, on both sides, so
+    moving either side's threshold (to 0.19, 0.21, 0.3, ...) or turning >= into > fails here."""
+    times = torch.tensor([0.7, agilex_t[0], 0.6, agilex_t[1]])
+    target, _, pad, step_valid = two_robots()
+    policy, pre = mixture_policy(tiny_vlm, ["pi"], embodiment_loss_weights=EIGHT_TO_ONE, wrap_loss=True)
+    assert policy.config.wrap_min_t == WRAP_MIN_T
+    draws = policy.config.flow_noise_draws
+    noise, t, x_t, velocity = flow_draws(target, draws, times)
+    actions = target.nan_to_num(0.0).repeat(draws, 1, 1)
+    valid, dims, angular, weights = authors_masks(framework, step_valid, draws)
+    theirs, velocity_only, endpoint = loss_module.flow_matching_loss_with_endpoint_wrap(
+        velocity_pred=velocity, velocity_target=actions - noise, noisy_actions=x_t, target_actions=actions, t=t,
+        config=config(), action_valid_mask=valid, action_dim_mask=dims, angular_dim_mask=angular,
+        sample_weights=weights)
+    # by hand: agilex's draw d misses its 44 other joint elements by (d + 1) x 0.2 and joint 3's 4 by
+    # the blend 0.5 x 2 deg + 0.5 x 358 deg; the term is the mean over the late rows' 48 elements
+    late = [d for d in range(draws) if agilex_t[d] >= WRAP_MIN_T]
+    by_hand = sum(4 * (0.5 * 2 + 0.5 * 358) * DEG + 44 * 0.2 * (d + 1) for d in late) / (JOINT * len(late)) \
+        if late else 0.0
+    assert endpoint.item() == pytest.approx(by_hand, rel=1e-5, abs=1e-7)
+    assert theirs.item() == pytest.approx(velocity_only.item() + 0.5 * by_hand, rel=1e-5)
+    with monkeypatch.context() as patch:
+        fix_draws(patch, policy.heads["pi"], noise, t, velocity)
+        assert our_loss(policy, pre, target, pad) == pytest.approx(theirs.item(), rel=1e-5)
 
 
 # ---- the PI expert -----------------------------------------------------------------------------
@@ -332,6 +366,21 @@ def test_pi_loss_is_the_authors_head_loss(pi_pair, monkeypatch, framework):
                             action_dim_mask=dims, angular_dim_mask=angular, action_loss_weights=weights).item()
     assert mine == pytest.approx(their_loss, rel=1e-5)
     assert their_loss > 1.0  # a random expert's loss, far from any rounding
+
+
+def test_the_flow_time_draw_is_the_authors(pi_pair):
+    """The same generator state gives the same Beta draw s on both sides: ours maps it to
+    t = 0.999 (1 - s), theirs (their defaults: Beta(1.5, 1), noise_s 0.999) to (0.999 - s) / 0.999,
+    so recovering s from either t pins alpha, beta and the 0.999 scale of both."""
+    ours, theirs = pi_pair.ours, pi_pair.theirs
+    torch.manual_seed(11)
+    ours_t = ours.sample_time(4096, torch.device("cpu"))
+    torch.manual_seed(11)
+    their_t = theirs._sample_time(4096, torch.device("cpu"), torch.float32)
+    assert (ours.beta_alpha, ours.beta_beta, ours.time_scale) == (1.5, 1.0, 0.999) == (
+        theirs.beta_dist.concentration1.item(), theirs.beta_dist.concentration0.item(), theirs.noise_s)
+    torch.testing.assert_close(1 - ours_t / 0.999, 0.999 - 0.999 * their_t, rtol=0, atol=1e-5)
+    assert ours_t.std() > 0.1  # real draws, not a constant
 
 
 def test_the_authors_self_attention_is_causal_in_effect(pi_pair):
