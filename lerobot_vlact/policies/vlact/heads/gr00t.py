@@ -26,10 +26,12 @@ from .base import HeadInputs, init_linear
 from .checkpointing import run_blocks
 from .embodiment_linear import EmbodimentLinear
 from .flow import FlowHead, flow_args
+from .gr00t_authors import GR00TAuthorsHead
 from .layers import Attention, TimeEmbedding, feed_forward, zero_init
 from .spec import HeadFields
 
 logger = logging.getLogger(__name__)
+NETWORKS = ("vlact", "authors")
 
 
 @dataclass
@@ -40,13 +42,30 @@ class GR00TFields(HeadFields):
     the embodiment table instead of the authors' shared ones. Unset (None) is the shared head,
     except when restoring a checkpoint whose config.json predates this field: that checkpoint was
     trained with the per-embodiment head, and it is rebuilt (`adopt_stored`). A policy records
-    the value its head was built with, so its own checkpoints say which."""
+    the value its head was built with, so its own checkpoints say which.
+    gr00t_network: `vlact`, the network of this file, or `authors`, the authors' own network
+    (`gr00t_authors.py`, LeRobot's GR00T blocks, needs diffusers), which also reads:
+    gr00t_hidden_size (their decoder's and state encoder's hidden width), gr00t_output_dim (the
+    DiT's output width), gr00t_future_tokens (learned tokens before the action tokens),
+    gr00t_max_positions (rows of their action position table), gr00t_dropout (the DiT's),
+    gr00t_interleave_self_attention (odd DiT blocks self-attend instead of reading z)."""
 
     gr00t_width: int = 768
     gr00t_depth: int = 16
     gr00t_heads: int = 12
     gr00t_use_state: bool = False
     gr00t_embodiment_conditioning: bool | None = None
+    gr00t_network: str = "vlact"
+    gr00t_hidden_size: int = 1024
+    gr00t_output_dim: int = 1024
+    gr00t_future_tokens: int = 32
+    gr00t_max_positions: int = 1024
+    gr00t_dropout: float = 0.2
+    gr00t_interleave_self_attention: bool = True
+
+    def check(self) -> None:
+        if self.gr00t_network not in NETWORKS:
+            raise ValueError(f"--policy.gr00t_network: expected one of {list(NETWORKS)}, found {self.gr00t_network!r}")
 
     def adopt_stored(self, stored: dict) -> None:
         """A checkpoint written before `gr00t_embodiment_conditioning` existed has the per-embodiment
@@ -149,11 +168,20 @@ class GR00THead(FlowHead):
         return self.project(self.action_out, x[:, -self.chunk_size :], context["ids"])
 
 
-def build_gr00t(config, z_dim: int, state_dim: int, num_embodiments: int) -> GR00THead:
+def build_gr00t(config, z_dim: int, state_dim: int, num_embodiments: int) -> FlowHead:
+    """The `gr00t` head: this file's network, or the authors' with `gr00t_network=authors`."""
     if config.gr00t_embodiment_conditioning is None:  # unset: the authors' shared head, recorded
         config.gr00t_embodiment_conditioning = False
+    state_dim = state_dim if config.gr00t_use_state else 0
+    if config.gr00t_network == "authors":
+        return GR00TAuthorsHead(
+            z_dim, config.gr00t_width, config.gr00t_depth, config.gr00t_heads, config.gr00t_hidden_size,
+            config.gr00t_output_dim, config.gr00t_future_tokens, config.gr00t_max_positions, config.gr00t_dropout,
+            config.gr00t_interleave_self_attention, state_dim, num_embodiments,
+            config.gr00t_embodiment_conditioning, **flow_args(config),
+        )
     return GR00THead(
         z_dim, config.gr00t_width, config.gr00t_depth, config.gr00t_heads,
-        state_dim if config.gr00t_use_state else 0, num_embodiments,
+        state_dim, num_embodiments,
         config.gr00t_embodiment_conditioning, **flow_args(config),
     )
