@@ -28,9 +28,11 @@ size (frames, in episodes of --steps) recorded as above, built with the first --
 (default h264:ultrafast), `--sweep-workers` workers and the builder's default shard size (or
 `--sweep-shard-episodes`), --repeats times, alternating with the builder of `--before` (a checkout
 of this repository, e.g. `git worktree add /tmp/mix_before HEAD`) when given. Each run is a fresh
-process timed end to end; the line through the two sizes' mean times gives the start-up (its
-intercept at 0 frames) and the steady rate (1 / its slope, frames/s), and the bytes ratio is the
-mixture's folder against the source's.
+process timed end to end; the line through the two sizes' best times (of the repeats: the run the
+machine's other jobs slowed least) gives the start-up (its intercept at 0 frames) and the steady
+rate (1 / its slope, frames/s); the same line through the processes' CPU seconds gives the
+start-up's CPU and the marginal CPU per frame; the bytes ratio is the mixture's folder against the
+source's.
 
     .venv/bin/python bench/mixture_build.py
     .venv/bin/python bench/mixture_build.py --codecs libsvtav1,h264,h264:ultrafast --episodes 4 --steps 150
@@ -245,13 +247,14 @@ def size_split(out: Path, sizes: list[int], steps: int, codec: str, workers: int
     results = {}
     small, large = sizes
     for builder, by_size in runs.items():
-        mean = {n: float(np.mean([r["seconds"] for r in by_size[n]])) for n in sizes}
-        slope = (mean[large] - mean[small]) / (large - small)
+        best = {n: min(r["seconds"] for r in by_size[n]) for n in sizes}  # the run the other jobs slowed least
+        cpu = {n: min(r["cpu_s"] for r in by_size[n]) for n in sizes}
+        slope = (best[large] - best[small]) / (large - small)
         results[builder] = {
-            "steady_frames_per_s": 1 / slope, "startup_s": mean[small] - small * slope,
-            "cpu_ms_per_frame_marginal": 1e3 * (np.mean([r["cpu_s"] for r in by_size[large]])
-                                               - np.mean([r["cpu_s"] for r in by_size[small]])) / (large - small),
-            **{f"{n}": {"seconds_mean": mean[n], "frames_per_s": n / mean[n], "runs": by_size[n]} for n in sizes}}
+            "steady_frames_per_s": 1 / slope, "startup_s": best[small] - small * slope,
+            "cpu_ms_per_frame_marginal": 1e3 * (cpu[large] - cpu[small]) / (large - small),
+            "cpu_s_startup": cpu[small] - small * (cpu[large] - cpu[small]) / (large - small),
+            **{f"{n}": {"seconds_best": best[n], "frames_per_s": n / best[n], "runs": by_size[n]} for n in sizes}}
     if before:
         results["after_over_before"] = {k: results["after"][k] / results["before"][k]
                                         for k in ("steady_frames_per_s", "startup_s")}
@@ -260,16 +263,16 @@ def size_split(out: Path, sizes: list[int], steps: int, codec: str, workers: int
 
 def print_split(results: dict, sizes: list[int]) -> None:
     print("| builder | " + " | ".join(f"{n:,} frames: s (frames/s)" for n in sizes)
-          + " | start-up (s) | steady frames/s | marginal CPU ms / frame | bytes / source |")
-    print("|---" * (len(sizes) + 5) + "|")
+          + " | start-up (s) | steady frames/s | start-up CPU (s) | marginal CPU ms / frame | bytes / source |")
+    print("|---" * (len(sizes) + 6) + "|")
     for builder in ("before", "after"):
         if builder not in results:
             continue
         r = results[builder]
-        cells = [f"{r[str(n)]['seconds_mean']:.1f} ({r[str(n)]['frames_per_s']:.1f})" for n in sizes]
+        cells = [f"{r[str(n)]['seconds_best']:.1f} ({r[str(n)]['frames_per_s']:.1f})" for n in sizes]
         ratio = max(x["bytes_ratio"] for n in sizes for x in r[str(n)]["runs"])
         print(f"| {builder} | " + " | ".join(cells) + f" | {r['startup_s']:.1f} | {r['steady_frames_per_s']:.1f} | "
-              f"{r['cpu_ms_per_frame_marginal']:.2f} | {ratio:.2f}x |")
+              f"{r['cpu_s_startup']:.1f} | {r['cpu_ms_per_frame_marginal']:.2f} | {ratio:.2f}x |")
 
 
 def main() -> None:
