@@ -3,7 +3,7 @@
 with the reason where it is unset or their module does not import, e.g. without diffusers).
 
 Their head is built tiny (a "tiny" entry in their DiT size table: 4 heads x 8, 2 blocks,
-interleaved, no block positional embedding, 3 future tokens); ours through the policy with the
+3 future tokens; interleaved without a block position code, and their DiT's defaults); ours through the policy with the
 same sizes, then given their weights through `authors_state_dict_map`. The batch and masks are
 test_parity_starvla's two robots (franka + agilex, a cleaned step, padded steps, a joint at
 +-179 deg, weights 8 : 1); both draw the same noise and t, and both run in eval mode (their
@@ -22,14 +22,22 @@ from lerobot_vlact.policies.vlact.heads.gr00t_authors import GR00TAuthorsHead, a
 
 EIGHT_TO_ONE = {"franka_libero": 8.0, "agilex": 1.0}
 SIZES = dict(gr00t_width=32, gr00t_depth=2, gr00t_heads=4, gr00t_hidden_size=16, gr00t_output_dim=24,
-             gr00t_future_tokens=3, gr00t_max_positions=8, gr00t_interleave_self_attention=True)
+             gr00t_future_tokens=3, gr00t_max_positions=8)
+# Their DiT settings (diffusion_model_cfg) and ours: GR00T N1.5's (interleaved self-attention, no
+# position code in the blocks), and their DiT's defaults (cross-attention only, a 512-row code).
+VARIANTS = {
+    "interleaved": ({"interleave_self_attention": True, "positional_embeddings": None},
+                    {"gr00t_interleave_self_attention": True, "gr00t_block_positions": 0}),
+    "dit_defaults": ({}, {"gr00t_interleave_self_attention": False, "gr00t_block_positions": 512}),
+}
 
 
-@pytest.fixture
-def pair(tiny_vlm, monkeypatch, gr00t_module):
+@pytest.fixture(params=list(VARIANTS))
+def pair(request, tiny_vlm, monkeypatch, gr00t_module):
     """(our policy, its preprocessor, their head) with the same weights, both in eval mode."""
+    their_dit, our_dit = VARIANTS[request.param]
     policy, pre = mixture_policy(tiny_vlm, ["gr00t"], embodiment_loss_weights=EIGHT_TO_ONE, gr00t_network="authors",
-                                 **SIZES)
+                                 **SIZES, **our_dit)
     z_dim = policy.backbone.hidden_size
     monkeypatch.setitem(gr00t_module.DiTConfig, "tiny",
                         {"input_embedding_dim": 32, "attention_head_dim": 8, "num_attention_heads": 4})
@@ -37,7 +45,7 @@ def pair(tiny_vlm, monkeypatch, gr00t_module):
                  state_dim=None, num_target_vision_tokens=3, add_pos_embed=True, max_seq_len=8, noise_beta_alpha=1.5,
                  noise_beta_beta=1.0, noise_s=0.999, num_timestep_buckets=1000,
                  diffusion_model_cfg={"num_layers": 2, "output_dim": 24, "cross_attention_dim": z_dim, "dropout": 0.2,
-                                      "interleave_self_attention": True, "positional_embeddings": None})
+                                      **their_dit})
     torch.manual_seed(3)
     theirs = gr00t_module.FlowmatchingActionHead(cfg)
     for p in theirs.parameters():  # away from their zero biases, so every tensor matters

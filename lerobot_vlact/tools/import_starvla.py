@@ -14,8 +14,11 @@ Their format (facts from github:starVLA/starVLA, the codebase VLAct builds on):
 
 The result is a VLAct checkpoint folder for `lerobot-train --policy.path=OUT_DIR`: its backbone
 holds the source tensors exactly (the vocabulary keeps its extended size), with the base VLM's
-tokenizer and image processor in `backbone_files/`; it has no heads and `reset_heads` is set, so
-the first fine-tuning run attaches fresh heads (the paper's protocol); input/output features are
+tokenizer and image processor in `backbone_files/`; `reset_heads` is set, so the first
+fine-tuning run attaches fresh heads (the paper's protocol). A GR00T head in the checkpoint
+(`gr00t_action_model.*`, or starVLA's `action_model.*` with `future_tokens`) is carried as the
+`gr00t` head with `gr00t_network=authors`, its sizes in config.json (`starvla_gr00t.py`), kept
+by `--policy.reset_heads=false`; input/output features are
 empty, so LeRobot takes them from the fine-tuning dataset. Every source key that is not mapped is
 listed in `import_report.json` and on stdout. OUT_DIR must be new or empty unless `--overwrite`.
 """
@@ -38,6 +41,7 @@ from lerobot_vlact.policies.vlact.backbone_files import save_backbone_files
 from lerobot_vlact.policies.vlact.configuration_vlact import VLActConfig
 from lerobot_vlact.policies.vlact.processor_vlact import make_vlact_pre_post_processors
 from lerobot_vlact.output_folder import check_output_folder, new_output_folder
+from lerobot_vlact.tools.starvla_gr00t import find_gr00t_prefix, gr00t_head
 
 SOURCE_PREFIX = "qwen_vl_interface.model."
 TARGET_PREFIX = "backbone.vlm."
@@ -53,13 +57,18 @@ def _run_file(checkpoint: Path, name: str) -> Path | None:
     return None
 
 
-def _base_vlm_from_config(checkpoint: Path) -> str | None:
+def _run_config(checkpoint: Path) -> tuple[dict, Path | None]:
+    """The run's config.yaml as a dict ({} without one) and its path."""
     path = _run_file(checkpoint, "config.yaml")
     if path is None:
-        return None
+        return {}, None
     import yaml
 
-    node = yaml.safe_load(path.read_text()) or {}
+    return yaml.safe_load(path.read_text()) or {}, path
+
+
+def _base_vlm_from_config(checkpoint: Path) -> str | None:
+    node, path = _run_config(checkpoint)
     for key in BASE_VLM_KEY:
         node = node.get(key) if isinstance(node, dict) else None
     if not isinstance(node, str):
@@ -120,17 +129,24 @@ def import_starvla(checkpoint: Path, out_dir: Path, vlm: str | None = None, over
         if not torch.equal(backbone["lm_head.weight"], backbone[embed_key]):
             raise ValueError(f"{checkpoint}: lm_head differs from the tied embeddings of {vlm}")
         del backbone["lm_head.weight"]  # tied: stored once, as VLAct checkpoints do
-    unmapped = sorted(k for k in state if not k.startswith(SOURCE_PREFIX))
+    head_fields, head = {}, {}
+    prefix = find_gr00t_prefix(state)
+    if prefix is not None:  # their GR00T head, through the weight map of the authors' network
+        run_config, path = _run_config(checkpoint)
+        action = ((run_config.get("framework") or {}).get("action_model")) or {}
+        head_fields, head = gr00t_head(state, prefix, action, str(path or checkpoint))
+    unmapped = sorted(k for k in state if not k.startswith(SOURCE_PREFIX) and not (prefix and k.startswith(prefix)))
 
     pixels = AutoImageProcessor.from_pretrained(vlm)
     tokenizer = load_tokenizer({"pretrained_model_name_or_path": vlm})
     config = VLActConfig(vlm_name_or_path=vlm, vlm_config=hf_config.to_dict(), vlm_image_mean=list(pixels.image_mean),
                          vlm_image_std=list(pixels.image_std), reset_heads=True, device="cpu", input_features={},
-                         output_features={}, push_to_hub=False)
+                         output_features={}, push_to_hub=False, **head_fields)
     report = {"vlm": vlm, "vocab_size": hf_config.text_config.vocab_size,
-              "mapped": len(backbone), "unmapped": unmapped}
+              "mapped": len(backbone), "gr00t_head": len(head), "unmapped": unmapped}
     with new_output_folder(out_dir, overwrite) as staging:
-        save_file({TARGET_PREFIX + k: v.contiguous() for k, v in backbone.items()}, str(staging / "model.safetensors"))
+        save_file({**{TARGET_PREFIX + k: v.contiguous() for k, v in backbone.items()}, **head},
+                  str(staging / "model.safetensors"))
         config._save_pretrained(staging)
         save_backbone_files(tokenizer, pixels, staging)
         # No features yet (LeRobot fills them from the fine-tuning dataset, with its robot_type).
@@ -156,6 +172,10 @@ def main(argv: list[str] | None = None) -> None:
     except (FileNotFoundError, FileExistsError, ValueError) as error:
         parser.exit(2, f"{parser.prog}: error: {error}\n")
     print(f"imported {report['mapped']} backbone tensors from {args.checkpoint} (vocabulary {report['vocab_size']})")
+    if report["gr00t_head"]:
+        print(f"imported their GR00T head ({report['gr00t_head']} tensors) as heads=[gr00t] with "
+              "--policy.gr00t_network=authors; the checkpoint keeps reset_heads=true (fresh heads for fine-tuning): "
+              "pass --policy.reset_heads=false to train on with it")
     print(f"not mapped ({len(report['unmapped'])} keys, e.g. the authors' action heads):")
     for key in report["unmapped"]:
         print(f"  {key}")

@@ -48,7 +48,9 @@ class GR00TFields(HeadFields):
     gr00t_hidden_size (their decoder's and state encoder's hidden width), gr00t_output_dim (the
     DiT's output width), gr00t_future_tokens (learned tokens before the action tokens),
     gr00t_max_positions (rows of their action position table), gr00t_dropout (the DiT's),
-    gr00t_interleave_self_attention (odd DiT blocks self-attend instead of reading z)."""
+    gr00t_interleave_self_attention (odd DiT blocks self-attend instead of reading z),
+    gr00t_block_positions (0: none; N: diffusers' sinusoidal position code over N positions in
+    every DiT block, their DiT's `positional_embeddings="sinusoidal"`)."""
 
     gr00t_width: int = 768
     gr00t_depth: int = 16
@@ -62,6 +64,7 @@ class GR00TFields(HeadFields):
     gr00t_max_positions: int = 1024
     gr00t_dropout: float = 0.2
     gr00t_interleave_self_attention: bool = True
+    gr00t_block_positions: int = 0
 
     def check(self) -> None:
         if self.gr00t_network not in NETWORKS:
@@ -177,7 +180,7 @@ def build_gr00t(config, z_dim: int, state_dim: int, num_embodiments: int) -> Flo
         return GR00TAuthorsHead(
             z_dim, config.gr00t_width, config.gr00t_depth, config.gr00t_heads, config.gr00t_hidden_size,
             config.gr00t_output_dim, config.gr00t_future_tokens, config.gr00t_max_positions, config.gr00t_dropout,
-            config.gr00t_interleave_self_attention, state_dim, num_embodiments,
+            config.gr00t_interleave_self_attention, config.gr00t_block_positions, state_dim, num_embodiments,
             config.gr00t_embodiment_conditioning, **flow_args(config),
         )
     return GR00THead(

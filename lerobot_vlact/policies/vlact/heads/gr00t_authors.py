@@ -5,7 +5,8 @@ at time t: the action encoder embeds x_t and a sinusoidal code of the bucketed t
 int(1000 t) (concatenated, swish MLP); learned position rows are added; an optional state token,
 the learned `future_tokens` and the action tokens form the DiT's sequence; the DiT (diffusers
 blocks: AdaLayerNorm on the first norm of each block, cross-attention to z, self-attention in
-odd blocks when interleaved, dropout) is conditioned on the same bucketed time; a ReLU MLP
+odd blocks when interleaved, dropout, optionally diffusers' sinusoidal position code after each
+first norm) is conditioned on the same bucketed time; a ReLU MLP
 decodes the action tokens. Their flow time: t = (s_max - s) / s_max, s ~ Beta(alpha, beta)
 clamped to s_max (`flow_time_scale`).
 
@@ -48,8 +49,8 @@ class GR00TAuthorsHead(FlowHead):
     `action_encoder`, `action_decoder`, `future_tokens`, `position_embedding`, `state_encoder`)."""
 
     def __init__(self, z_dim: int, width: int, depth: int, heads: int, hidden_size: int, output_dim: int,
-                 future_tokens: int, positions: int, dropout: float, interleave: bool, state_dim: int,
-                 num_embodiments: int, conditioned: bool, **flow):
+                 future_tokens: int, positions: int, dropout: float, interleave: bool, block_positions: int,
+                 state_dim: int, num_embodiments: int, conditioned: bool, **flow):
         super().__init__(**flow)
         if width % heads:
             raise ValueError(f"--policy.gr00t_width: expected a multiple of --policy.gr00t_heads ({heads}), found {width}")
@@ -59,8 +60,9 @@ class GR00TAuthorsHead(FlowHead):
         categories = num_embodiments if conditioned else 1
         self.conditioned = conditioned
         self.model = DiT(num_attention_heads=heads, attention_head_dim=width // heads, output_dim=output_dim,
-                         num_layers=depth, dropout=dropout, positional_embeddings=None,
-                         interleave_self_attention=interleave, cross_attention_dim=z_dim)
+                         num_layers=depth, dropout=dropout, interleave_self_attention=interleave,
+                         positional_embeddings="sinusoidal" if block_positions else None,
+                         max_num_positional_embeddings=block_positions or 512, cross_attention_dim=z_dim)
         self.action_encoder = ActionEncoder(self.action_dim, width, categories)
         self.action_decoder = MLP(categories, output_dim, hidden_size, self.action_dim)
         self.state_encoder = MLP(categories, state_dim, hidden_size, width) if state_dim > 0 else None
