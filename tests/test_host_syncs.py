@@ -118,4 +118,5 @@ def test_a_training_step_reads_the_host_once_for_logging(tiny_vlm, mixture_camer
     ours = [(name, where.split(":")[0].rsplit("/", 1)[-1]) for name, where in syncs.calls if "/lerobot_vlact/" in where]
     # the logged losses, and FAST's tokenizer: one copy of the (B, T, 20) targets to the host
     assert ours == [("cpu", "fast.py"), ("numpy", "fast.py"), ("tolist", "modeling_vlact.py")], ours
-    assert set(info) == {f"loss_{name}" for name in HEAD_NAMES}
+    # agilex's joints: each wrap-aware head also logs its wrap term, in the same read
+    assert set(info) == {f"loss_{name}" for name in HEAD_NAMES} | {f"wrap_{name}" for name in ("oft", "pi", "gr00t")}

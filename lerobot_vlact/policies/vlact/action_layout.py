@@ -9,7 +9,8 @@ embodiment, the per-embodiment masks and loss weights as device buffers, and tur
   else the centre of the training data's action range (see `joint_references`, docs/layout.md).
 
 Three modes (`VLActConfig.action_mode` decides which; this class reads it):
-- native: the heads predict the dataset's own action dims (no layout);
+- native: the heads predict the dataset's own action dims (no layout; a known robot's absolute
+  joints in radians with the wrap term, see native_joints.py);
 - robot: `action_layout` on a native dataset: its embodiment maps actions into the 20 slots;
 - mixture: a `vlact-build-mixture` dataset: actions are already 20-dim, NaN where unsupervised,
   and each frame names its embodiment and mixture weight.
@@ -39,7 +40,8 @@ class ActionTargets:
     valid: Tensor  # (B, T, D) float32: 1 where a target counts (an active slot, finite, and not a
     #                padded step unless --policy.supervise_padded_steps)
     weight: Tensor  # (B,) float32: mixture weight x embodiment loss weight
-    periodic: Tensor | None  # (B, D) bool on absolute-joint slots; None when the wrap loss cannot apply
+    periodic: Tensor | None  # (B, D) bool on absolute-joint slots (native: `native_joint_dims`); None when the
+    #                          wrap loss cannot apply
     embodiment_id: Tensor  # (B,) long index into the table
     normalization: str = "batch_elements"  # --policy.loss_normalization
 
@@ -47,6 +49,17 @@ class ActionTargets:
         """(N, ...) element losses and 0/1 mask (N may be B times the flow heads' noise draws) ->
         (N,) per-sample losses whose mean is the batch loss under `normalization`."""
         return REDUCTIONS[self.normalization](values, mask)
+
+
+def native_periodic_mask(config, native_dim: int) -> Tensor:
+    """(native_dim,) True on a native run's absolute joints (`native_joint_dims`, in radians)."""
+    mask = torch.zeros(native_dim, dtype=torch.bool)
+    dims = config.native_joint_dims or []
+    if any(not isinstance(d, int) or not 0 <= d < native_dim for d in dims):
+        raise ValueError(f"--policy.native_joint_dims: expected indices into the {native_dim} native action dims, "
+                         f"found {dims}")
+    mask[dims] = True
+    return mask
 
 
 class ActionLayout(nn.Module):
@@ -75,7 +88,7 @@ class ActionLayout(nn.Module):
         self.dim = config.action_dim
         self.input_dim = self.acting.action_dim if self.mode == "robot" else self.dim  # of a batch's actions
         masks = [e.dim_mask for e in self.table] or [torch.ones(native_dim, dtype=torch.bool)]
-        periodic = [e.periodic_mask for e in self.table] or [torch.zeros(native_dim, dtype=torch.bool)]
+        periodic = [e.periodic_mask for e in self.table] or [native_periodic_mask(config, native_dim)]
         self.register_buffer("dim_masks", torch.stack(masks), persistent=False)
         self.register_buffer("periodic_masks", torch.stack(periodic), persistent=False)
         self.wrap = bool(config.wrap_loss) and bool(self.periodic_masks.any())

@@ -268,7 +268,8 @@ class VLActPolicy(HubPublishing, PreTrainedPolicy):
         return head.sample(z, z_mask, inputs, **kwargs)
 
     def forward(self, batch: dict, reduction: str = "mean") -> tuple[Tensor, dict]:
-        """Loss and per-head losses (python floats). `reduction="none"` gives the (B,) per-sample
+        """Loss and per-head losses (python floats): `loss_<head>` and, for a head with a wrap-aware
+        term this step, `wrap_<head>`, that term's part of it. `reduction="none"` gives the (B,) per-sample
         losses, already weighted, whose mean is the scalar loss (LeRobot's `--sample_weighting`)."""
         if reduction not in ("mean", "none"):
             raise ValueError(f"reduction: expected 'mean' or 'none', found {reduction!r}")
@@ -283,6 +284,8 @@ class VLActPolicy(HubPublishing, PreTrainedPolicy):
         per_sample = sum(self.config.head_weight(name) * loss for name, loss in per_head.items())
         weighted = per_sample * targets.weight
         logged = {f"loss_{name}": (loss * targets.weight).mean() for name, loss in per_head.items()}
+        logged.update({f"wrap_{name}": (head.last_wrap * targets.weight).mean() for name, head in self.heads.items()
+                       if head.last_wrap is not None})  # the wrap-aware part of each head's loss
         caption = None
         caption_weight = self.config.setting("caption_loss_weight")
         if self.training and self.config.caption_data and caption_weight > 0:

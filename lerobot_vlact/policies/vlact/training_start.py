@@ -3,7 +3,8 @@
 The dataset, not the checkpoint, decides the data-dependent fields: the mixture's embodiment
 table (or none) and each embodiment's cameras, the control rate, the state width, the native
 joint references (see `_adopt_joint_references`) and, when unset, the robot name (the dataset's
-`robot_type`: the one place it is adopted). A run started from a checkpoint with `--policy.path`
+`robot_type`: the one place it is adopted) and a native run's absolute joints (their dims, kept
+in radians for the wrap-aware loss: native_joints.py). A run started from a checkpoint with `--policy.path`
 also reports the pre-training settings it does not inherit (see `stage_policy`). Each change is
 one log line.
 """
@@ -23,6 +24,7 @@ from lerobot_vlact.feature_names import feature_names
 
 from .dataset_checks import check_embodiment_ids, check_finite, finite_statistics
 from .embodiment_choice import checkpoint_table, file_note, settle_embodiment
+from .native_joints import adopt_native_joints
 
 logger = logging.getLogger(__name__)
 
@@ -45,6 +47,7 @@ def adopt_dataset(config, dataset_meta) -> list[str]:
     robot_type = getattr(dataset_meta, "robot_type", None)
     if config.embodiment is None and robot_type:
         config.embodiment = str(robot_type)
+    known = checkpoint_table(config)
     changes += _adopt_embodiment(config, table)
     if not table:
         changes += _keep_robot_cameras(config, pretrained_cameras)
@@ -65,6 +68,7 @@ def adopt_dataset(config, dataset_meta) -> list[str]:
         if table:
             check_embodiment_ids(root, len(table))
     changes += _adopt_joint_references(config, dataset_meta, robot=config.action_layout and not table)
+    changes += adopt_native_joints(config, dataset_meta, known)
     return changes
 
 

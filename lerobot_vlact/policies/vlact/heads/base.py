@@ -49,6 +49,7 @@ class ActionHead(nn.Module, ABC):
     is_flow: bool = False  # integrates a velocity field at inference (PI, GR00T): RTC applies
     emits_tokens: bool = False  # owns new vocabulary ids (`token_embeddings`) the backbone predicts (FAST)
     reads_image_tokens: bool = False  # reads `HeadInputs.image_states` (OFT with `oft_image_readout`)
+    last_wrap: Tensor | None = None  # (N,) detached wrap-aware part of the last `loss` (None: none), logged
 
     @classmethod
     def shape_mismatch_hint(cls, key: str, saved: tuple, wanted: tuple) -> str | None:

@@ -102,11 +102,14 @@ class FlowHead(ActionHead):
         x_t = (1 - t[:, None, None]) * noise + t[:, None, None] * actions
         v = self.velocity(x_t, t, context).float()
         loss = targets.reduce((v - (actions - noise)) ** 2, valid)
+        self.last_wrap = None
         if self.wrap is not None and targets.periodic is not None:
             clean = x_t + (1 - t[:, None, None]) * v  # one-step estimate of the clean action
             late = (t >= self.wrap.min_t).to(valid.dtype)[:, None, None]
             on_joints = valid * targets.periodic.repeat(draws, 1)[:, None, :] * late
-            loss = loss + wrap_term(self.wrap, clean, actions, on_joints, targets.reduce)
+            term = wrap_term(self.wrap, clean, actions, on_joints, targets.reduce)
+            self.last_wrap = term.detach().view(draws, batch).mean(0)
+            loss = loss + term
         return loss.view(draws, batch).mean(0)
 
     def sample(self, z: Tensor, z_mask: Tensor, inputs: HeadInputs, noise: Tensor | None = None,

@@ -142,14 +142,17 @@ class OFTHead(ActionHead):
         authors' form) or is added to it (L_total = L_action + L_wrap)."""
         prediction = self(z, inputs)
         error = (prediction - targets.actions).abs()
+        self.last_wrap = None
         if self.wrap is None or targets.periodic is None:
             return targets.reduce(error, targets.valid)
         on_joints = targets.valid * targets.periodic[:, None, :]
-        if self.wrap.replaces_oft_l1:
+        if self.wrap.replaces_oft_l1:  # logged: the joint elements' share of the loss
             error = torch.where(on_joints.bool(), blended_error(self.wrap, prediction, targets.actions), error)
+            self.last_wrap = targets.reduce(error * on_joints, targets.valid).detach()
             return targets.reduce(error, targets.valid)
-        return targets.reduce(error, targets.valid) + wrap_term(self.wrap, prediction, targets.actions, on_joints,
-                                                                targets.reduce)
+        term = wrap_term(self.wrap, prediction, targets.actions, on_joints, targets.reduce)
+        self.last_wrap = term.detach()
+        return targets.reduce(error, targets.valid) + term
 
     def sample(self, z: Tensor, z_mask: Tensor, inputs: HeadInputs, noise: Tensor | None = None) -> Tensor:
         return self(z, inputs)
