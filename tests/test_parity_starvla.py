@@ -24,10 +24,12 @@ Differences by design, which the tests control for:
 - one AdaRMSNorm modulation Linear (scale rows first, then shift) here, `ada_scale` and
   `ada_shift` there; a (1, K, width) position parameter here, rows 0..K-1 of their 256-row
   `action_pos_embed`: the weights are mapped, every tensor of theirs from one of ours;
-- their GR00T head is another network (an action encoder concatenating a sinusoidal time code,
-  learned future tokens, diffusers' DiT, a ReLU MLP decoder): no weight map exists, so only the
-  loss path of their `FlowmatchingActionHead.forward` is compared, its network replaced by the
-  same velocity prediction; it needs diffusers (a test dependency; skipped with the reason where it does not import);
+- their GR00T head (an action encoder concatenating a sinusoidal time code, learned future tokens,
+  diffusers' DiT, a ReLU MLP decoder) is not our default GR00T network: here the loss path of
+  their `FlowmatchingActionHead.forward` is compared with our network's velocity given to both;
+  their network itself runs against `--policy.gr00t_network=authors`, same weights, in
+  test_gr00t_authors_original_vs_vlact.py; it needs diffusers (a test dependency; skipped with
+  the reason where it does not import);
 - R noise draws: both repeat the batch R times; the tests use ours (2; their default is 4).
 """
 
