@@ -142,9 +142,6 @@ class VLActConfig(PreTrainedConfig, LossFields, *FIELD_GROUPS):
             `observation.state` (matching feature names; without names, the same index when
             state and action have the same width), -1 where none (filled like
             action_range_centre). The current joint state is then the reference.
-        native_joint_dims: the native action dims that are absolute joints, trained in radians
-            with the wrap-aware loss (filled by a native training run from its embodiment, see
-            policies/vlact/native_joints.py; leave unset). None: a native run has no wrap term.
         embodiment_spec: the full spec of a single-robot layout run's embodiment (filled when the
             embodiment is resolved; leave unset): the checkpoint needs no embodiment file.
     """
@@ -225,7 +222,6 @@ class VLActConfig(PreTrainedConfig, LossFields, *FIELD_GROUPS):
     # training run from its dataset, like dataset_fps; see training_start._adopt_joint_references).
     action_range_centre: list[float] | None = None
     action_state_index: list[int] | None = None
-    native_joint_dims: list[int] | None = None
 
     trained_with: dict | None = None
 

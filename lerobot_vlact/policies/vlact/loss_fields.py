@@ -4,6 +4,9 @@
     wrap_loss_weight, wrap_blend: weight of the term and blend * |wrapped| + (1 - blend) * |raw|
         (recipe fields: authors 0.5 and 0.5, paper 1 and 1).
     wrap_min_t: the flow time from which the flow heads get the term (0.2, the authors').
+    native_joint_dims: the native action dims that are absolute joints, trained in radians with
+        the wrap term (filled by a native training run from its embodiment, see native_joints.py;
+        leave unset). None: a native run has no wrap term.
     wrap_form: how the wrap term meets each head's loss (a recipe field). "authors" (their
         released code): on OFT's joint elements the blended residual replaces the L1
         (wrap_loss_weight unused there); the flow heads add wrap_loss_weight x the blended term of
@@ -36,6 +39,7 @@ class LossFields:
     wrap_blend: float | None = None
     wrap_min_t: float = 0.2
     wrap_form: str | None = None
+    native_joint_dims: list[int] | None = None
     loss_normalization: str = "batch_elements"
     supervise_padded_steps: bool = True
 
