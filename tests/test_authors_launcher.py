@@ -49,7 +49,7 @@ def test_recipe_authors_resolves_to_the_authors_launcher_field_by_field(stage, b
 def test_every_launcher_field_is_a_field_of_the_plugin():
     names = set(VLActConfig.__dataclass_fields__)
     assert set(PRETRAIN) <= names and set(ROBOTWIN_OFT) <= names
-    assert len(NOT_EXPRESSIBLE) >= 4  # the GR00T network, the OFT block, the query placement, the prompt
+    assert len(NOT_EXPRESSIBLE) >= 3  # the OFT block, the query placement, the prompt
 
 
 def test_a_changed_value_is_caught():

@@ -24,6 +24,8 @@ HYBRID = "QwenHybrid_xrobot_padding.py"
 
 PRETRAIN: dict[str, Setting] = {
     "heads": Setting(["oft", "gr00t", "pi"], f"heads=oft,gr00t,pi and --framework.heads in {SH}"),
+    "gr00t_network": Setting("authors", "their GR00T head is FlowmatchingActionHead (starVLA/model/modules/action_model/"
+                                        "GR00T_ActionHeader.py) with the YAML's DiT-B action_model"),
     "head_loss_weights": Setting({"oft": 1.0, "gr00t": 1.0, "pi": 1.0}, f"head_loss_weights=oft:1,gr00t:1,pi:1 in {SH}"),
     "freeze_vision_encoder": Setting(True, f"freeze_module_list=qwen_vl_interface.model.visual in {SH}"),
     "freeze_llm_layers": Setting(0.5, f"language_model.layers.0-17 (of Qwen3-VL-4B's 36) in freeze_module_list, {SH}"),
@@ -82,6 +84,8 @@ DIFFERENCES: dict[str, dict[str, str]] = {
     "pretrain": {
         "heads": "the same three heads in the plugin's order [oft, pi, gr00t]: each owns its query block in that "
                  "order (queries.py), their framework's heads read the same hidden states",
+        "gr00t_network": "vlact by default, in configs/pretrain_qwen3vl4b.yaml too; --policy.gr00t_network=authors "
+                         "builds their network (heads/gr00t_authors.py, needs diffusers)",
         "vlm_name_or_path": "Qwen/Qwen3-VL-4B-Instruct: theirs is the same model with action special tokens added; "
                             "the plugin adds its own (vocabulary_extension.py)",
     },
@@ -94,8 +98,6 @@ DIFFERENCES: dict[str, dict[str, str]] = {
 
 # What their launchers do that no field here expresses (docs/claims.md lists them as not reproduced).
 NOT_EXPRESSIBLE = (
-    "GR00T head: their FlowmatchingActionHead is another network (action encoder with a sinusoidal time code, "
-    "learned future tokens, diffusers' DiT-B, ReLU MLP decoder); ours is a DiT of our own (heads/gr00t.py)",
     "OFT block: their MLP_ActionHeader blocks are x + ReLU(Linear(LayerNorm(x))); ours are heads/layers.py's",
     "query placement: their OFT reads the last chunk_len action-token states of the prompt "
     "('Please predict the next K robot actions: <action>...'); ours appends learned queries per head",
