@@ -13,9 +13,9 @@ episode metadata: no part of LeRobot's format is written here. `EpisodeVideos`
   in FFmpeg's calls); every frame is encoded, none dropped (LeRobot's streaming encoder drops
   frames when its queue is full, right for a live recorder, not for a builder);
 - computes a camera's image statistics over the frames LeRobot's `compute_episode_stats` samples
-  for a recorded episode (`sample_indices`, `auto_downsample_height_width`), equal to its
-  `get_feature_stats` on them (`image_stats`), instead of the streaming encoder's histogram
-  update per frame;
+  for a recorded episode (`sample_indices`, `auto_downsample_height_width`), as its
+  `get_feature_stats` does on them (`image_stats`: the same histogram, so the same min, max and
+  quantiles), instead of the streaming encoder's histogram update per frame;
 - hands over a copied stream's file with the source episode's statistics (`add_copied`).
 
 `ShardDataset.save_episode` is LeRobot's, except that its writer's `embed_images` (a `datasets.map`
@@ -53,7 +53,8 @@ def image_stats(images: list[np.ndarray]) -> dict:
     LeRobot bins every pixel into 5000 histogram bins per channel (about 1.2 s of CPU for 100 frames at
     224x224, more than encoding them); a uint8 channel takes only 256 values, so this counts them once
     (`np.bincount`), bins the 256 counts into LeRobot's bin edges and lets LeRobot's `RunningQuantileStats`
-    compute the same min, max, mean, std and quantiles from them.
+    compute the statistics from them: min, max, count and quantiles equal LeRobot's; mean and std come from
+    exact sums (LeRobot's float32 sums over every pixel are off by up to ~1e-3 of the std).
     """
     counts = np.stack([np.bincount(np.concatenate([image[c].ravel() for image in images]), minlength=256)
                        for c in range(3)]).astype(np.float64)  # (3, 256)
