@@ -110,9 +110,11 @@ def test_demo_pretraining_trains_three_heads_with_captions_and_resumes(demo):
     assert saved["policy"]["freeze_llm_layers"] == 0.5 and saved["policy"]["caption_data"]
 
 
-def native_head_and_normaliser(checkpoint: Path, dataset: Path, action_dim: int, robot: str):
+def native_head_and_normaliser(checkpoint: Path, dataset: Path, action_dim: int, robot: str,
+                               joints: tuple[int, ...] = ()):
     """A fine-tuned checkpoint predicts the robot's `action_dim` native dims (prompt name `robot`), and its
-    saved preprocessor normalises them MEAN_STD with the fine-tuning dataset's statistics. The policy."""
+    saved preprocessor normalises them MEAN_STD with the fine-tuning dataset's statistics, except the absolute
+    joints (`joints`), which stay in radians (mean 0, std 1; see native_joints.py). The policy."""
     import torch
     from lerobot.configs.types import FeatureType, NormalizationMode
     from lerobot.policies.factory import make_pre_post_processors
@@ -126,9 +128,11 @@ def native_head_and_normaliser(checkpoint: Path, dataset: Path, action_dim: int,
     pre, _ = make_pre_post_processors(tuned.config, pretrained_path=str(checkpoint))
     step = next(s for s in pre.steps if isinstance(s, NormalizerProcessorStep))
     assert step.norm_map[FeatureType.ACTION] is NormalizationMode.MEAN_STD
+    assert tuple(tuned.config.native_joint_dims or ()) == joints
     stats = json.loads((dataset / "meta" / "stats.json").read_text())["action"]
-    for name in ("mean", "std"):
+    for name, radians in (("mean", 0.0), ("std", 1.0)):
         expected = torch.tensor(stats[name], dtype=torch.float32)
+        expected[list(joints)] = radians
         assert expected.shape == (action_dim,) and torch.allclose(step._tensor_stats["action"][name], expected), name
     return tuned
 
@@ -161,8 +165,10 @@ def test_demo_pretrains_on_both_simulators_and_acts_in_aloha_with_its_one_camera
             "['observation.images.cam0', 'observation.images.cam1'], aloha: ['observation.images.cam0']") in pretrain
     tuned_log = (logs / "10_finetune_aloha.log").read_text()
     assert "cameras ['observation.images.cam1'] dropped: 'aloha' had only ['observation.images.cam0']" in tuned_log
+    assert re.search(r"wrap_oft:[0-9.]+", tuned_log)  # ALOHA's absolute joints fine-tune with the wrap term
     tuned = native_head_and_normaliser(demo / "outputs/demo/finetune_aloha/checkpoints/last/pretrained_model",
-                                       demo / "outputs/demo/aloha_demo", 14, "aloha")  # 14 joint actions
+                                       demo / "outputs/demo/aloha_demo", 14, "aloha",  # 14 joint actions
+                                       joints=(0, 1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 12))  # all but the grippers
     assert tuned.config.camera_keys == ["observation.images.cam0"]
     assert tuned.heads["oft"].state_in.weight.shape[-1] == 14  # ALOHA's joint state
     evaluation = json.loads((demo / "outputs/demo/eval_aloha/eval_info.json").read_text())
