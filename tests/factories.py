@@ -146,6 +146,16 @@ def eval_one_libero_episode(model_dir: Path, out: Path, *extra: str) -> tuple[di
     return json.loads((out / "eval_info.json").read_text()), acting_heads(output)
 
 
+def stop_process(process: subprocess.Popen, timeout: int = 30) -> None:
+    """Ends a server a test started: terminate, then kill if it has not exited within `timeout` s."""
+    process.terminate()
+    try:
+        process.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait(timeout=timeout)
+
+
 def run(cmd: list[str], timeout: int = 600, cwd: Path | None = None) -> str:
     """Run a console command as a user would (in `cwd`); its output, or a failure showing the tail."""
     result = subprocess.run(cmd, env=ENV, capture_output=True, text=True, timeout=timeout, cwd=cwd)

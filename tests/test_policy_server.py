@@ -20,7 +20,7 @@ from pathlib import Path
 import grpc
 import pytest
 import torch
-from factories import CAMERAS, CHUNK, ENV, STATE_DIM, TINY_HEADS, make_policy
+from factories import CAMERAS, CHUNK, ENV, STATE_DIM, TINY_HEADS, make_policy, stop_process
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.robots import Robot, RobotConfig
 
@@ -95,12 +95,7 @@ def server(tmp_path_factory):
     try:
         yield f"127.0.0.1:{port}", process
     finally:
-        process.terminate()
-        try:
-            process.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait(timeout=30)
+        stop_process(process)
         log.close()
 
 

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from factories import ENV, acting_heads
+from factories import ENV, acting_heads, stop_process
 
 REPO = Path(__file__).resolve().parents[1]
 README = (REPO / "README.md").read_text()
@@ -253,8 +253,4 @@ def test_the_readme_serving_commands_run_as_written(tmp_path):
         assert "so_follower.py" in output and ("feetech" in output or "/dev/ttyACM0" in output), output[-4000:]
         assert process.poll() is None  # still serving
     finally:
-        process.terminate()
-        try:
-            process.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            process.kill()
+        stop_process(process)
